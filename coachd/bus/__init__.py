@@ -1,0 +1,1 @@
+"""Zenoh key expressions, message types and codecs, session set-up."""

@@ -1,0 +1,1 @@
+"""Typed schema and loader for the YAML profiles, and the shipped profiles."""

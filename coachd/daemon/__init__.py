@@ -1,0 +1,1 @@
+"""Control daemon: fixed-rate loop, pacing, roll-out state machine, executor, service main."""

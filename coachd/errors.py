@@ -1,0 +1,22 @@
+"""Typed errors that are part of coachd's API.
+
+Each failure a caller may want to handle has its own type (libfranka-style),
+so that code can tell a bad parameter from an unreachable IK target without
+parsing messages.
+"""
+
+
+class CoachdError(Exception):
+    """Base class of every error coachd raises on purpose."""
+
+
+class ParameterError(CoachdError, ValueError):
+    """A parameter has the wrong shape, type, range, or is not finite."""
+
+
+class UnknownParameterError(ParameterError, TypeError):
+    """A mapping of options names a key the receiver does not know."""
+
+
+class KinematicsError(CoachdError):
+    """A robot model could not be built or a frame does not exist."""

@@ -1,0 +1,146 @@
+"""One learning run in this process: task + method + teacher → learning curve.
+
+This is what the demo and the benchmarks call; the learner process wraps
+the same :class:`~coachd.learning.hybrid.HybridLearner` and
+:class:`~coachd.learning.coach.Coach`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coachd.errors import ParameterError
+from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig, JointSpaceUpdate
+from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode
+from coachd.learning.policy_search import PI2, PIBB, NoiseSchedule, PolicyUpdater
+from coachd.learning.primitive import LinearPrimitive
+from coachd.learning.rollout import execute_rollout
+from coachd.learning.tasks.viapoint import ViaPointTask
+from coachd.learning.teachers import SimulatedTeacher, TeacherConfig, ViaPointTeacher
+
+FloatArray = NDArray[np.float64]
+Method = Literal["ps", "hybrid"]
+UpdaterName = Literal["pi2", "pibb"]
+
+
+@dataclass(frozen=True)
+class LearnerSettings:
+    """Learning constants; via-point defaults (sources in docs/learning.md)."""
+
+    updater: UpdaterName = "pi2"
+    exploration_std: float = 0.1  # in the primitive's output units (rad), × weight_scale
+    anneal_updates: int = 100
+    eliteness: float = 10.0
+    hybrid: HybridConfig = field(default_factory=HybridConfig)
+    coach: CoachConfig = field(default_factory=lambda: CoachConfig(error_magnitude=0.2))
+    teacher: TeacherConfig = field(default_factory=TeacherConfig)
+
+
+@dataclass(frozen=True)
+class LearningCurve:
+    """Noise-free cost of the mean policy after every update."""
+
+    rollouts: FloatArray  # roll-outs executed when the cost was measured (0 = initial)
+    cost: FloatArray
+    components: dict[str, FloatArray]
+    presses: FloatArray  # key presses per roll-out
+    guided: NDArray[np.bool_]  # per roll-out: explored by COACH?
+    wall_time: float
+
+    @property
+    def relative(self) -> FloatArray:
+        return self.cost / self.cost[0]
+
+    def at_rollout(self, n: int) -> float:
+        """Relative cost of the policy in force after ``n`` roll-outs."""
+        i = int(np.searchsorted(self.rollouts, n, side="right")) - 1
+        return float(self.relative[max(i, 0)])
+
+    def rollouts_to(self, reduction: float) -> float:
+        """First roll-out count at which the cost fell by ``reduction`` (0.95 = 95 %); NaN if never."""
+        hit = np.nonzero(self.relative <= 1.0 - reduction)[0]
+        return float(self.rollouts[hit[0]]) if hit.size else float("nan")
+
+
+def make_updater(
+    primitive: LinearPrimitive, settings: LearnerSettings
+) -> PolicyUpdater:
+    std = settings.exploration_std * primitive.weight_scale
+    noise = NoiseSchedule(tuple(std), anneal_updates=settings.anneal_updates)
+    args = (primitive.layout, primitive.features, primitive.get_flat(), noise)
+    if settings.updater == "pi2":
+        return PI2(*args, eliteness=settings.eliteness)
+    if settings.updater == "pibb":
+        return PIBB(*args, eliteness=settings.eliteness)
+    raise ParameterError(f"unknown updater {settings.updater!r}; use 'pi2' or 'pibb'")
+
+
+def viapoint_coach(task: ViaPointTask, primitive: LinearPrimitive, config: CoachConfig) -> Coach:
+    """COACH for the via-point task: direct for the 1-DoF point, Alg. 3 for arms."""
+    if task.n_dofs == 1:
+        update = CartesianUpdate(primitive.weight_scale)
+    else:
+        update = JointSpaceUpdate(task.kinematics(), primitive.weight_scale)
+    return Coach(len(task.task_axes), primitive.n_basis, primitive.n_dims, primitive.dt,
+                 update, config)
+
+
+def run_viapoint(
+    task: ViaPointTask,
+    *,
+    method: Method,
+    n_rollouts: int,
+    seed: int,
+    settings: LearnerSettings | None = None,
+    teacher: SimulatedTeacher | None = None,
+) -> LearningCurve:
+    """PI² (or PI-BB) alone, or the hybrid with a simulated via-point teacher."""
+    import time
+
+    if method not in ("ps", "hybrid"):
+        raise ParameterError(f"unknown method {method!r}; use 'ps' or 'hybrid'")
+    settings = settings or LearnerSettings()
+    rng = np.random.default_rng(seed)
+    primitive = task.initial_primitive()
+    updater = make_updater(primitive, settings)
+    hybrid = method == "hybrid"
+    learner = HybridLearner(
+        primitive.layout,
+        updater,
+        HybridConfig(settings.hybrid.rollouts_per_update, settings.hybrid.reuse, hybrid),
+    )
+    coach = viapoint_coach(task, primitive, settings.coach) if hybrid else None
+    if hybrid and teacher is None:
+        cfg = settings.teacher
+        teacher = ViaPointTeacher(TeacherConfig(**{**cfg.__dict__, "seed": seed + 10_000}))
+    if not hybrid:
+        teacher = None
+
+    t0 = time.perf_counter()
+    first = task.evaluate(primitive.rollout(learner.mean_weights))
+    rollouts, costs = [0], [float(first.total)]
+    comps = {k: [float(v)] for k, v in first.component_totals().items()}
+    presses, guided = [], []
+    for m in range(n_rollouts):
+        plan = learner.plan(rng)
+        result = execute_rollout(primitive, task, plan, teacher=teacher, coach=coach, episode=m)
+        presses.append(result.presses)
+        guided.append(plan.mode == RolloutMode.COACH)
+        if learner.finish(result.sample(), advised=result.advised, final_weights=result.final_weights):
+            ev = task.evaluate(primitive.rollout(learner.mean_weights))
+            rollouts.append(m + 1)
+            costs.append(float(ev.total))
+            for k, v in ev.component_totals().items():
+                comps[k].append(float(v))
+    return LearningCurve(
+        np.array(rollouts, dtype=float),
+        np.array(costs),
+        {k: np.array(v) for k, v in comps.items()},
+        np.array(presses, dtype=float),
+        np.array(guided, dtype=bool),
+        time.perf_counter() - t0,
+    )

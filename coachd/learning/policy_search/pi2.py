@@ -1,0 +1,93 @@
+"""PI² — Policy Improvement with Path Integrals, step-based (Theodorou et al. 2010).
+
+Per update, for roll-outs k and samples t (cost-to-go S_{k,t} = Σ_{j≥t} r_{k,j}):
+
+1. P_{k,t} = exp(−h (S_{k,t} − min_k S)/(max_k S − min_k S)), normalised over k
+   (eliteness h = 10);
+2. ε_{k,t} = [θ_k]_t − θ: the exploration actually executed at step t,
+   recomputed against the current mean, so reused and human-corrected
+   roll-outs are handled like any other;
+3. δθ_t = Σ_k P_{k,t} M_t ε_{k,t}, M_t = g_t g_tᵀ/(g_tᵀ g_t): the noise projected
+   on the basis active at t (control-cost matrix R = I, no control cost term);
+4. δθ_b = Σ_t (N − t) g_{t,b} δθ_{t,b} / Σ_t (N − t) g_{t,b}: per-step updates
+   averaged with weights favouring early steps and the steps each basis
+   function was active;
+5. θ ← θ + δθ, per output dimension (one shared cost).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from coachd.errors import ParameterError
+from coachd.learning.policy_search.base import NoiseSchedule, Sample, eliteness_weights
+from coachd.learning.primitive import ParameterLayout
+from coachd.validation import as_finite_array, check_positive
+
+FloatArray = NDArray[np.float64]
+
+
+class PI2:
+    def __init__(
+        self,
+        layout: ParameterLayout,
+        features: ArrayLike,
+        mean: ArrayLike,
+        noise: NoiseSchedule,
+        *,
+        eliteness: float = 10.0,
+    ):
+        self.layout = layout
+        self.features = as_finite_array("features", features, (None, layout.n_basis))
+        self._mean = as_finite_array("mean", mean, (layout.size,)).copy()
+        self.noise = noise
+        self._std = noise.std_per_dim(len(layout.dims))
+        self.eliteness = check_positive("eliteness", eliteness)
+        g = self.features
+        n = g.shape[0]
+        self._g_norm2 = np.maximum(np.einsum("tb,tb->t", g, g), 1e-12)
+        time_weight = (n - np.arange(n))[:, None] * g  # (N − t)·activation
+        self._time_weight = time_weight / np.maximum(time_weight.sum(axis=0), 1e-12)
+        self._n_updates = 0
+
+    @property
+    def mean(self) -> FloatArray:
+        return self._mean.copy()
+
+    def set_mean(self, mean: ArrayLike) -> None:
+        self._mean = as_finite_array("mean", mean, (self.layout.size,)).copy()
+
+    @property
+    def n_updates(self) -> int:
+        return self._n_updates
+
+    def exploration_std(self) -> FloatArray:
+        return self._std * self.noise.factor(self._n_updates)
+
+    def exploration(self, rng: np.random.Generator) -> FloatArray:
+        std = np.repeat(self.exploration_std(), self.layout.n_basis)
+        return self._mean + std * rng.standard_normal(self.layout.size)
+
+    def update(self, samples: Sequence[Sample]) -> FloatArray:
+        if len(samples) < 2:
+            raise ParameterError("PI² needs at least 2 samples per update")
+        n = self.features.shape[0]
+        params = np.stack([s.params for s in samples])  # (K, N, P)
+        if params.shape[1:] != (n, self.layout.size):
+            raise ParameterError(
+                f"sample params: expected ({n}, {self.layout.size}), got {params.shape[1:]}"
+            )
+        costs = np.stack([s.step_costs for s in samples])  # (K, N)
+        cost_to_go = np.cumsum(costs[:, ::-1], axis=1)[:, ::-1]
+        prob = eliteness_weights(cost_to_go, self.eliteness)  # (K, N)
+        eps = self.layout.unflatten(params - self._mean)  # (K, N, D, B)
+        g = self.features
+        proj = np.einsum("kndb,nb->knd", eps, g) / self._g_norm2[None, :, None]
+        dtheta_t = np.einsum("kn,knd,nb->ndb", prob, proj, g)  # Σ_k P M ε
+        dtheta = np.einsum("ndb,nb->db", dtheta_t, self._time_weight)
+        self._mean = self._mean + self.layout.flatten(dtheta)
+        self._n_updates += 1
+        return self.mean

@@ -1,0 +1,119 @@
+"""Via-point movements (paper §6.2.1; Theodorou et al. 2010, Stulp & Sigaud 2012/13).
+
+* 1 DoF: a moving point from 0 to goal 1 in 0.5 s; cost eq. 7,
+  r = 10⁸·(G − y)² at t = 300 ms with G = 0.25, nothing else.
+* D ≥ 2: a planar arm of D equal links 1/D, all angles 0 at the start, goal
+  angles π/(2D) for the first joint and π/D for the others; cost eq. 8:
+  10⁸·‖tip − (0.5, 0.5)‖² at 300 ms plus, at every step, the proximally
+  weighted squared joint accelerations Σ_d (D+1−d)·ä_d² / Σ_d (D+1−d)
+  (weight 1, no dt: eq. 8 as printed).
+* Policy: a joint-space DMP per joint, 10 basis functions, dt = 0.01 s,
+  initialised straight to the goal by fitting a minimum-jerk movement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coachd.errors import ParameterError
+from coachd.learning.dmp import DMP
+from coachd.learning.tasks.base import CostBreakdown, Task
+from coachd.learning.teachers import ViaPointReference
+from coachd.learning.trajectory import Demonstration, Trajectory, min_jerk
+from coachd.robots.kinematics import Kinematics
+from coachd.robots.models import planar_arm
+
+FloatArray = NDArray[np.float64]
+
+
+def planar_fk(q: FloatArray, link_lengths: FloatArray) -> FloatArray:
+    """Tip position of a planar arm for joint angles ``(..., D)`` — vectorised, for costs."""
+    angles = np.cumsum(q, axis=-1)
+    return np.stack(
+        [np.cos(angles) @ link_lengths, np.sin(angles) @ link_lengths], axis=-1
+    )
+
+
+@dataclass(frozen=True)
+class ViaPointTask(Task):
+    n_dofs: int = 2
+    duration: float = 0.5
+    dt: float = 0.01
+    via_time: float = 0.3
+    via_weight: float = 1e8
+    acceleration_weight: float | None = None  # None: the paper's (0 for 1 DoF, else 1)
+    n_basis: int = 10
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.n_dofs, int) or self.n_dofs < 1:
+            raise ParameterError(f"n_dofs must be a positive integer, got {self.n_dofs!r}")
+        if not 0 < self.via_time <= self.duration:
+            raise ParameterError("via_time must lie within the movement")
+
+    @property
+    def task_axes(self) -> tuple[str, ...]:  # type: ignore[override]
+        return ("y",) if self.n_dofs == 1 else ("x", "y")
+
+    @property
+    def acceleration_term_weight(self) -> float:
+        if self.acceleration_weight is not None:
+            return float(self.acceleration_weight)
+        return 0.0 if self.n_dofs == 1 else 1.0  # eq. 7 has no acceleration term, eq. 8 does
+
+    @property
+    def via_point(self) -> FloatArray:
+        return np.array([0.25]) if self.n_dofs == 1 else np.array([0.5, 0.5])
+
+    @property
+    def link_lengths(self) -> FloatArray:
+        return np.full(self.n_dofs, 1.0 / self.n_dofs)
+
+    @property
+    def start(self) -> FloatArray:
+        return np.zeros(self.n_dofs)
+
+    @property
+    def goal(self) -> FloatArray:
+        if self.n_dofs == 1:
+            return np.array([1.0])
+        goal = np.full(self.n_dofs, np.pi / self.n_dofs)
+        goal[0] = np.pi / (2 * self.n_dofs)
+        return goal
+
+    @property
+    def reference(self) -> ViaPointReference:
+        return ViaPointReference(self.via_point, self.via_time)
+
+    def kinematics(self) -> Kinematics:
+        """Pinocchio model of the arm (for COACH's joint-space update)."""
+        if self.n_dofs == 1:
+            raise ParameterError("the 1-DoF via-point task has no arm: its policy is the point")
+        return planar_arm(self.n_dofs).kinematics()
+
+    def initial_primitive(self) -> DMP:
+        dims = ("y",) if self.n_dofs == 1 else tuple(f"q{i}" for i in range(self.n_dofs))
+        dmp = DMP(
+            self.start, self.goal, duration=self.duration, dt=self.dt,
+            n_basis=self.n_basis, dims=dims,
+        )
+        demo = Demonstration(dmp.times, min_jerk(self.start, self.goal, dmp.times))
+        return dmp.fit(demo, keep_endpoints=True)
+
+    def task_positions(self, x: FloatArray) -> FloatArray:
+        return x if self.n_dofs == 1 else planar_fk(x, self.link_lengths)
+
+    def via_index(self, times: FloatArray) -> int:
+        return int(np.argmin(np.abs(times - self.via_time)))
+
+    def evaluate(self, trajectory: Trajectory) -> CostBreakdown:
+        tip = self.task_positions(trajectory.x)
+        i = self.via_index(trajectory.t)
+        via = np.zeros(tip.shape[:-1])
+        via[..., i] = self.via_weight * np.sum((tip[..., i, :] - self.via_point) ** 2, axis=-1)
+        d = self.n_dofs
+        weights = (d + 1 - np.arange(1, d + 1)).astype(float)
+        acc = self.acceleration_term_weight * (trajectory.xdd**2 @ weights) / weights.sum()
+        return CostBreakdown(via + acc, {"via_point": via, "acceleration": acc})

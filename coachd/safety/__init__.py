@@ -1,0 +1,1 @@
+"""Joint and workspace limits, the latching fault gate and watchdogs."""

@@ -1,0 +1,1 @@
+"""Advice clients, protocol emulators (FRI robot, UR controller, CAN motors), operator CLIs."""
