@@ -81,12 +81,9 @@ class DMP(LinearPrimitive):
         self.phase = np.exp(-self.alpha_z * s)
         centres = np.exp(-self.alpha_z * np.linspace(0.0, 1.0, self.n_basis))
         self.basis = GaussianBasis.on_phase(centres, overlap)
-        if gating == "sigmoid":
-            gate = 1.0 / (1.0 + np.exp(50.0 * (s - 0.9)))
-        else:
-            gate = self.phase.copy()
-        self.gate = gate
-        self._features = self.basis(self.phase) * gate[:, None]
+        sigmoid = 1.0 / (1.0 + np.exp(50.0 * (s - 0.9)))
+        self.gate = sigmoid if gating == "sigmoid" else self.phase.copy()
+        self._features = self.basis(self.phase) * self.gate[:, None]
         self._build_response()
 
     # -- linear response ---------------------------------------------------

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from coachd.errors import ParameterError
 from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig, JointSpaceUpdate
-from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode
+from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, RolloutPlan
 from coachd.learning.policy_search import PI2, PIBB, NoiseSchedule, PolicyUpdater
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.rollout import execute_rollout
@@ -23,7 +23,7 @@ from coachd.learning.tasks.viapoint import ViaPointTask
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig, ViaPointTeacher
 
 FloatArray = NDArray[np.float64]
-Method = Literal["ps", "hybrid"]
+Method = Literal["ps", "hybrid", "coach"]
 UpdaterName = Literal["pi2", "pibb"]
 
 
@@ -61,14 +61,12 @@ class LearningCurve:
         return float(self.relative[max(i, 0)])
 
     def rollouts_to(self, reduction: float) -> float:
-        """First roll-out count at which the cost fell by ``reduction`` (0.95 = 95 %); NaN if never."""
+        """First roll-out count with the cost down by ``reduction`` (0.95 = 95 %); NaN if never."""
         hit = np.nonzero(self.relative <= 1.0 - reduction)[0]
         return float(self.rollouts[hit[0]]) if hit.size else float("nan")
 
 
-def make_updater(
-    primitive: LinearPrimitive, settings: LearnerSettings
-) -> PolicyUpdater:
+def make_updater(primitive: LinearPrimitive, settings: LearnerSettings) -> PolicyUpdater:
     std = settings.exploration_std * primitive.weight_scale
     noise = NoiseSchedule(tuple(std), anneal_updates=settings.anneal_updates)
     args = (primitive.layout, primitive.features, primitive.get_flat(), noise)
@@ -85,8 +83,9 @@ def viapoint_coach(task: ViaPointTask, primitive: LinearPrimitive, config: Coach
         update = CartesianUpdate(primitive.weight_scale)
     else:
         update = JointSpaceUpdate(task.kinematics(), primitive.weight_scale)
-    return Coach(len(task.task_axes), primitive.n_basis, primitive.n_dims, primitive.dt,
-                 update, config)
+    return Coach(
+        len(task.task_axes), primitive.n_basis, primitive.n_dims, primitive.dt, update, config
+    )
 
 
 def run_viapoint(
@@ -98,40 +97,57 @@ def run_viapoint(
     settings: LearnerSettings | None = None,
     teacher: SimulatedTeacher | None = None,
 ) -> LearningCurve:
-    """PI² (or PI-BB) alone, or the hybrid with a simulated via-point teacher."""
+    """PI² (or PI-BB) alone, the hybrid, or COACH alone, with a simulated via-point teacher.
+
+    ``"coach"`` runs every roll-out with COACH and no Policy Search, carrying
+    the corrected weights from one roll-out to the next (the paper's §4
+    learner, and the baseline that shows what PS filters out).
+    """
     import time
 
-    if method not in ("ps", "hybrid"):
-        raise ParameterError(f"unknown method {method!r}; use 'ps' or 'hybrid'")
+    if method not in ("ps", "hybrid", "coach"):
+        raise ParameterError(f"unknown method {method!r}; use 'ps', 'hybrid' or 'coach'")
     settings = settings or LearnerSettings()
     rng = np.random.default_rng(seed)
     primitive = task.initial_primitive()
     updater = make_updater(primitive, settings)
-    hybrid = method == "hybrid"
+    advised = method != "ps"
     learner = HybridLearner(
         primitive.layout,
         updater,
-        HybridConfig(settings.hybrid.rollouts_per_update, settings.hybrid.reuse, hybrid),
+        HybridConfig(settings.hybrid.rollouts_per_update, settings.hybrid.reuse, advised),
     )
-    coach = viapoint_coach(task, primitive, settings.coach) if hybrid else None
-    if hybrid and teacher is None:
+    coach = viapoint_coach(task, primitive, settings.coach) if advised else None
+    if not advised:
+        teacher = None
+    elif teacher is None:
         cfg = settings.teacher
         teacher = ViaPointTeacher(TeacherConfig(**{**cfg.__dict__, "seed": seed + 10_000}))
-    if not hybrid:
-        teacher = None
 
     t0 = time.perf_counter()
-    first = task.evaluate(primitive.rollout(learner.mean_weights))
+    weights = primitive.weights
+    first = task.evaluate(primitive.rollout(weights))
     rollouts, costs = [0], [float(first.total)]
     comps = {k: [float(v)] for k, v in first.component_totals().items()}
     presses, guided = [], []
     for m in range(n_rollouts):
-        plan = learner.plan(rng)
+        if method == "coach":
+            plan = RolloutPlan(m, RolloutMode.COACH, weights)
+        else:
+            plan = learner.plan(rng)
         result = execute_rollout(primitive, task, plan, teacher=teacher, coach=coach, episode=m)
         presses.append(result.presses)
         guided.append(plan.mode == RolloutMode.COACH)
-        if learner.finish(result.sample(), advised=result.advised, final_weights=result.final_weights):
-            ev = task.evaluate(primitive.rollout(learner.mean_weights))
+        if method == "coach":
+            weights = result.final_weights
+            measured = True
+        else:
+            measured = learner.finish(
+                result.sample(), advised=result.advised, final_weights=result.final_weights
+            )
+            weights = learner.mean_weights
+        if measured:
+            ev = task.evaluate(primitive.rollout(weights))
             rollouts.append(m + 1)
             costs.append(float(ev.total))
             for k, v in ev.component_totals().items():

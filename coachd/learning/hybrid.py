@@ -104,8 +104,12 @@ class HybridLearner:
         self.rollouts += 1
         self._batch.append(sample)
         if sample.guided:
-            last = sample.params[-1] if final_weights is None else self.layout.flatten(
-                as_finite_array("final_weights", final_weights, self.layout.shape)
+            last = (
+                sample.params[-1]
+                if final_weights is None
+                else self.layout.flatten(
+                    as_finite_array("final_weights", final_weights, self.layout.shape)
+                )
             )
             self._carry = last.copy()
         self.human_guidance = bool(advised)

@@ -43,7 +43,9 @@ class ParameterLayout:
         try:
             d = self.dims.index(name)
         except ValueError:
-            raise ParameterError(f"no parameter block {name!r}; blocks: {list(self.dims)}") from None
+            raise ParameterError(
+                f"no parameter block {name!r}; blocks: {list(self.dims)}"
+            ) from None
         return slice(d * self.n_basis, (d + 1) * self.n_basis)
 
     def flatten(self, weights: ArrayLike) -> FloatArray:

@@ -1,9 +1,10 @@
 """ProMP-style linear primitive x_t = g(z_t)ᵀ w (paper eq. 4).
 
 The phase is linear in time, z = t / duration, with a normalised Gaussian
-basis. ``fit`` regresses one weight set per demonstration (ridge) and keeps
-their mean as the executed policy and their covariance as the ProMP
-distribution; the letter-writing policies of the paper use the mean only.
+basis whose centres span the phase plus half a spacing at each end.
+``fit`` regresses one weight set per demonstration (ridge) and keeps their
+mean as the executed policy and their covariance as the ProMP distribution;
+the letter-writing policies of the paper use the mean only.
 """
 
 from __future__ import annotations
@@ -33,7 +34,11 @@ class ProMP(LinearPrimitive):
     ):
         super().__init__(tuple(dims), n_basis, duration, dt)
         self.phase = self.times / self.duration
-        self.basis = GaussianBasis.on_phase(np.linspace(0.0, 1.0, self.n_basis), overlap)
+        # Centres reach half a spacing past both ends: a normalised basis centred
+        # exactly on 0 and 1 cannot hold the end points (10x larger error there).
+        margin = 0.5 / max(self.n_basis - 1, 1)
+        centres = np.linspace(-margin, 1.0 + margin, self.n_basis)
+        self.basis = GaussianBasis.on_phase(centres, overlap)
         self._features = self.basis(self.phase)
         # Derivatives of the basis on the grid (second-order accurate), for ẋ and ẍ.
         self._dfeat = np.gradient(self._features, self.dt, axis=0, edge_order=2)

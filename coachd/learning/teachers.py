@@ -13,9 +13,10 @@ Everything is drawn from the teacher's own seeded generator.
 
 from __future__ import annotations
 
+import bisect
 import math
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -107,7 +108,7 @@ class SimulatedTeacher(ABC):
                 h = np.where(flip, -h, h)
                 if np.any(h):
                     delay = self.rng.uniform(c.delay_min, c.delay_max)
-                    self._pending.append(Advice(t + delay, h, t))
+                    bisect.insort(self._pending, Advice(t + delay, h, t), key=lambda a: a.t)
                     self.presses += int(np.count_nonzero(h))
         if self._pending and self._pending[0].t <= t + 1e-12:
             return self._pending.pop(0)
@@ -150,14 +151,9 @@ class TrajectoryTeacher(SimulatedTeacher):
         return nearest - x
 
 
-@dataclass
-class TeacherLog:
-    """Per-episode counts of key presses, for benchmarks (Fig. 12 / 21)."""
-
-    presses: list[int] = field(default_factory=list)
-
-
-def path_reference(times: ArrayLike, points: ArrayLike, search_window: float = 0.1) -> PathReference:
+def path_reference(
+    times: ArrayLike, points: ArrayLike, search_window: float = 0.1
+) -> PathReference:
     t = as_finite_array("reference times", times, (None,))
     p = as_finite_array("reference points", points, (t.shape[0], None))
     return PathReference(t, p, search_window)

@@ -60,7 +60,9 @@ class Demonstration:
         return np.stack([np.interp(grid, s, self.x[:, d]) for d in range(self.x.shape[1])], axis=1)
 
 
-def as_demonstrations(demos: Demonstration | list[Demonstration] | ArrayLike) -> list[Demonstration]:
+def as_demonstrations(
+    demos: Demonstration | list[Demonstration] | ArrayLike,
+) -> list[Demonstration]:
     if isinstance(demos, Demonstration):
         return [demos]
     if isinstance(demos, list | tuple) and demos and isinstance(demos[0], Demonstration):

@@ -32,9 +32,7 @@ FloatArray = NDArray[np.float64]
 def planar_fk(q: FloatArray, link_lengths: FloatArray) -> FloatArray:
     """Tip position of a planar arm for joint angles ``(..., D)`` — vectorised, for costs."""
     angles = np.cumsum(q, axis=-1)
-    return np.stack(
-        [np.cos(angles) @ link_lengths, np.sin(angles) @ link_lengths], axis=-1
-    )
+    return np.stack([np.cos(angles) @ link_lengths, np.sin(angles) @ link_lengths], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -96,8 +94,12 @@ class ViaPointTask(Task):
     def initial_primitive(self) -> DMP:
         dims = ("y",) if self.n_dofs == 1 else tuple(f"q{i}" for i in range(self.n_dofs))
         dmp = DMP(
-            self.start, self.goal, duration=self.duration, dt=self.dt,
-            n_basis=self.n_basis, dims=dims,
+            self.start,
+            self.goal,
+            duration=self.duration,
+            dt=self.dt,
+            n_basis=self.n_basis,
+            dims=dims,
         )
         demo = Demonstration(dmp.times, min_jerk(self.start, self.goal, dmp.times))
         return dmp.fit(demo, keep_endpoints=True)

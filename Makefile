@@ -1,0 +1,24 @@
+# Two commands on a fresh machine (see README):
+#   make demo   — set up the environment from the lock file and run the main job
+#   make test   — set up the same way and run lint + the whole test suite
+PYTHON ?= python3
+UV_VERSION := 0.13.14
+UV := $(PYTHON) -m uv
+RUN := $(UV) run --frozen --no-sync
+
+.PHONY: setup demo test lint
+
+setup:
+	@$(UV) --version >/dev/null 2>&1 || $(PYTHON) -m pip install --quiet "uv==$(UV_VERSION)" \
+	  || $(PYTHON) -m pip install --quiet --user --break-system-packages "uv==$(UV_VERSION)"
+	$(UV) sync --frozen
+
+demo: setup
+	$(RUN) coachd demo
+
+lint: setup
+	$(RUN) ruff check coachd tests bench
+	$(RUN) ruff format --check coachd tests bench
+
+test: lint
+	$(RUN) pytest

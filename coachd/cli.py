@@ -1,0 +1,53 @@
+"""The ``coachd`` command. Each subcommand lives next to the code it runs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from coachd import __version__
+from coachd.errors import CoachdError
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from coachd.learning.demo import run_demo
+
+    result = run_demo(
+        Path(args.out), n_dofs=args.dofs, n_rollouts=args.rollouts, n_runs=args.runs, seed=args.seed
+    )
+    print(result.table)
+    print(f"plot: {result.plot}\ndata: {result.data}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="coachd", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"coachd {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    demo = sub.add_parser(
+        "demo",
+        help="learn the via-point task with the hybrid scheme and a simulated teacher",
+    )
+    demo.add_argument("--dofs", type=int, default=2, help="planar arm DoF (1 = moving point)")
+    demo.add_argument("--rollouts", type=int, default=150)
+    demo.add_argument("--runs", type=int, default=5, help="independent seeded runs per method")
+    demo.add_argument("--seed", type=int, default=0)
+    demo.add_argument("--out", default="runs/demo", help="folder for the plot and JSON")
+    demo.set_defaults(func=_demo)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args))
+    except CoachdError as exc:
+        print(f"coachd {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,37 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def test_demo_prints_a_decreasing_learning_curve_and_writes_plot_and_json(tmp_path: Path):
+    exe = Path(sys.executable).parent / "coachd"
+    assert exe.exists(), "the coachd console command is installed"
+    out = tmp_path / "demo"
+    proc = subprocess.run(
+        [str(exe), "demo", "--rollouts", "40", "--runs", "2", "--out", str(out)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert "hybrid PI²+COACH" in proc.stdout and "PI² alone" in proc.stdout
+    png = (out / "learning_curve.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
+    data = json.loads((out / "learning_curve.json").read_text())
+    hybrid = np.array(data["methods"]["hybrid"]["relative_cost_mean"])
+    assert hybrid.shape == (41,) and hybrid[0] == 1.0
+    assert hybrid[-1] < 0.2 and np.all(np.diff(hybrid) <= 1e-9 + 0.05)  # decreasing overall
+    assert [r["seed"] for r in data["methods"]["ps"]["runs"]] == [0, 1]
+
+
+def test_cli_reports_bad_arguments():
+    proc = subprocess.run(
+        [sys.executable, "-m", "coachd.cli", "demo", "--rollouts", "many"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and "invalid int value" in proc.stderr
