@@ -22,6 +22,22 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    """Run a script of the repository's bench/ folder with the remaining arguments."""
+    import runpy
+
+    script = Path(__file__).resolve().parents[1] / "bench" / f"{args.name}.py"
+    if not script.is_file():
+        print(f"coachd bench: no benchmark {args.name!r} (looked for {script})", file=sys.stderr)
+        return 2
+    sys.argv = [str(script), *args.bench_args]
+    try:
+        runpy.run_path(str(script), run_name="__main__")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="coachd", description=__doc__)
     parser.add_argument("--version", action="version", version=f"coachd {__version__}")
@@ -37,6 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="folder for the plot and JSON")
     demo.set_defaults(func=_demo)
+
+    bench = sub.add_parser("bench", help="run a benchmark of bench/ (e.g. viapoint --quick)")
+    bench.add_argument("name", help="benchmark name: viapoint")
+    bench.add_argument("bench_args", nargs=argparse.REMAINDER, help="passed to the benchmark")
+    bench.set_defaults(func=_bench)
     return parser
 
 

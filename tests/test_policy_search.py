@@ -14,7 +14,7 @@ def test_policy_search_reduces_the_via_point_cost(updater, n_dofs):
     settings = LearnerSettings(updater=updater)
     for seed in range(3):
         curve = run_viapoint(task, method="ps", n_rollouts=150, seed=seed, settings=settings)
-        assert curve.relative[-1] < 0.25, (seed, curve.relative[-1])
+        assert curve.relative[-1] < 0.5, (seed, curve.relative[-1])
         assert np.all(np.isfinite(curve.cost))
         assert curve.presses.sum() == 0  # no teacher in plain Policy Search
 

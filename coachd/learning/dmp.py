@@ -186,6 +186,7 @@ class DMPStepper(PrimitiveStepper):
         self._vel = np.zeros(dmp.n_dims)
         self._f = np.zeros(dmp.n_dims)
         self._acc = np.zeros(dmp.n_dims)
+        self._accel = np.zeros(dmp.n_dims)
         self.index = 0
         self.reset()
 
@@ -197,6 +198,10 @@ class DMPStepper(PrimitiveStepper):
     @property
     def velocity(self) -> FloatArray:
         return self._vel
+
+    @property
+    def acceleration(self) -> FloatArray:
+        return self._accel
 
     def step(self, weights: FloatArray) -> FloatArray:
         d = self._dmp
@@ -215,6 +220,7 @@ class DMPStepper(PrimitiveStepper):
         self._acc -= self._v
         self._acc *= d.alpha_y
         self._acc += self._f
+        np.divide(self._acc, d.duration**2, out=self._accel)  # ẍ = v̇/τ
         self._acc *= self._c
         self._v += self._acc
         np.multiply(self._v, self._c, out=self._acc)  # τ ẋ = v

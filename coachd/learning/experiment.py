@@ -79,7 +79,7 @@ def make_updater(primitive: LinearPrimitive, settings: LearnerSettings) -> Polic
 
 def viapoint_coach(task: ViaPointTask, primitive: LinearPrimitive, config: CoachConfig) -> Coach:
     """COACH for the via-point task: direct for the 1-DoF point, Alg. 3 for arms."""
-    if task.n_dofs == 1:
+    if task.n_dofs == 1 or task.policy_space == "cartesian":
         update = CartesianUpdate(primitive.weight_scale)
     else:
         update = JointSpaceUpdate(task.kinematics(), primitive.weight_scale)

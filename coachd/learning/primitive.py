@@ -83,6 +83,11 @@ class PrimitiveStepper(ABC):
     def velocity(self) -> FloatArray:
         """Velocity of the sample returned by the last ``step``."""
 
+    @property
+    @abstractmethod
+    def acceleration(self) -> FloatArray:
+        """Acceleration of the sample returned by the last ``step``."""
+
 
 class LinearPrimitive(ABC):
     """Common state of DMPs and ProMPs: time grid, basis features, weights."""

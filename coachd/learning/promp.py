@@ -95,6 +95,7 @@ class ProMPStepper(PrimitiveStepper):
         self._p = promp
         self._out = np.zeros(promp.n_dims)
         self._vel = np.zeros(promp.n_dims)
+        self._accel = np.zeros(promp.n_dims)
         self.index = 0
 
     def reset(self) -> None:
@@ -104,12 +105,18 @@ class ProMPStepper(PrimitiveStepper):
     def velocity(self) -> FloatArray:
         return self._vel
 
+    @property
+    def acceleration(self) -> FloatArray:
+        return self._accel
+
     def step(self, weights: FloatArray) -> FloatArray:
         i = min(self.index, self._p.n_samples - 1)
         np.matmul(weights, self._p.features[i], out=self._out)
         if self.index < self._p.n_samples - 1:
             np.matmul(weights, self._p._dfeat[i], out=self._vel)
+            np.matmul(weights, self._p._ddfeat[i], out=self._accel)
         else:
             self._vel[:] = 0.0
+            self._accel[:] = 0.0
         self.index += 1
         return self._out

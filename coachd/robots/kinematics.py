@@ -107,17 +107,21 @@ class Kinematics:
         target = as_finite_array("target", target, (self.n_task,))
         q = self.clamp(q_seed)
         eye = np.eye(self.n_task) * damping**2
+        model, data, fid, axes = self.model, self.data, self.frame_id, self._axes
+        world = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
         err = np.inf
-        for it in range(1, max_iter + 1):
-            e = target - self.fk(q)
-            err = float(np.linalg.norm(e))
-            if err < tol:
-                return IKResult(q, err, True, it - 1)
-            jac = self.jacobian(q)
+        for it in range(max_iter + 1):
+            # one kinematics pass gives both the frame position and its Jacobian
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacement(model, data, fid)
+            e = target - data.oMf[fid].translation[axes]
+            err = float(np.sqrt(e @ e))
+            if err < tol or it == max_iter:
+                break
+            jac = pin.getFrameJacobian(model, data, fid, world)[axes, :]
             dq = jac.T @ np.linalg.solve(jac @ jac.T + eye, e)
             biggest = float(np.max(np.abs(dq)))
             if biggest > max_step:
                 dq *= max_step / biggest
             q = np.clip(q + dq, self.lower, self.upper)
-        err = float(np.linalg.norm(target - self.fk(q)))
-        return IKResult(q, err, err < tol, max_iter)
+        return IKResult(q, err, err < tol, it)

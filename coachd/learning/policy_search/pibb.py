@@ -4,7 +4,8 @@ Stulp & Sigaud 2012 ("Path integral policy improvement with covariance matrix
 adaptation" and "Policy improvement methods: between black-box optimization
 and episodic RL"): PI² reduced to one cost per roll-out and one parameter
 vector per roll-out, with the exploration covariance re-estimated from the
-weighted samples (CMA-ES-like, no evolution paths).
+weighted samples (CMA-ES-like, no evolution paths), its eigenvalues floored
+at ``min_std_fraction`` of the initial std.
 
 A human-corrected roll-out executed time-varying parameters; its one
 parameter vector is each weight taken over the stretch where its basis
@@ -45,7 +46,9 @@ class PIBB:
         self.noise = noise
         std = np.repeat(noise.std_per_dim(len(layout.dims)), layout.n_basis)
         self._cov = np.diag(std**2)
-        self._min_var = (min_std_fraction * std) ** 2
+        self._factor = np.diag(std)  # Σ = F Fᵀ, for sampling
+        # exploration never collapses below this variance along any direction
+        self._min_var = float(np.min((min_std_fraction * std) ** 2)) if std.size else 0.0
         self.eliteness = check_positive("eliteness", eliteness)
         self.covariance_rate = check_range("covariance_rate", covariance_rate, 0.0, 1.0)
         act = self.features / np.maximum(self.features.sum(axis=0), 1e-12)  # (N, B)
@@ -68,7 +71,7 @@ class PIBB:
         return self._n_updates
 
     def exploration(self, rng: np.random.Generator) -> FloatArray:
-        return rng.multivariate_normal(self._mean, self._cov, method="cholesky")
+        return self._mean + self._factor @ rng.standard_normal(self._mean.size)
 
     def episode_params(self, sample: Sample) -> FloatArray:
         per_step = self.layout.unflatten(sample.params)  # (N, D, B)
@@ -84,8 +87,13 @@ class PIBB:
         dev = theta - self._mean
         cov = np.einsum("k,ki,kj->ij", p, dev, dev)
         cov = (1 - self.covariance_rate) * self._cov + self.covariance_rate * cov
-        cov[np.diag_indices_from(cov)] = np.maximum(np.diag(cov), self._min_var)
-        self._cov = 0.5 * (cov + cov.T)
+        # A weighted covariance of K < n samples is rank-deficient; repeated
+        # updates make it ill-conditioned. Floor its eigenvalues instead of its
+        # diagonal: that keeps it positive definite whatever the samples were.
+        vals, vecs = np.linalg.eigh(0.5 * (cov + cov.T))
+        vals = np.maximum(vals, self._min_var)
+        self._cov = (vecs * vals) @ vecs.T
+        self._factor = vecs * np.sqrt(vals)
         self._mean = new_mean
         self._n_updates += 1
         return self.mean

@@ -9,11 +9,17 @@
   (weight 1, no dt: eq. 8 as printed).
 * Policy: a joint-space DMP per joint, 10 basis functions, dt = 0.01 s,
   initialised straight to the goal by fitting a minimum-jerk movement.
+* ``policy_space="cartesian"`` (Figs. 19–20): a DMP of the tip (x, y),
+  initialised with the tip path of that same joint movement, executed by
+  per-step damped-least-squares IK seeded with the previous step's joints;
+  the acceleration term is then taken on the IK's joint trajectory.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,8 +50,15 @@ class ViaPointTask(Task):
     via_weight: float = 1e8
     acceleration_weight: float | None = None  # None: the paper's (0 for 1 DoF, else 1)
     n_basis: int = 10
+    policy_space: Literal["joint", "cartesian"] = "joint"
 
     def __post_init__(self) -> None:
+        if self.policy_space not in ("joint", "cartesian"):
+            raise ParameterError(
+                f"policy_space must be 'joint' or 'cartesian', got {self.policy_space!r}"
+            )
+        if self.policy_space == "cartesian" and self.n_dofs < 2:
+            raise ParameterError("a Cartesian policy needs an arm (n_dofs >= 2)")
         if not isinstance(self.n_dofs, int) or self.n_dofs < 1:
             raise ParameterError(f"n_dofs must be a positive integer, got {self.n_dofs!r}")
         if not 0 < self.via_time <= self.duration:
@@ -86,12 +99,16 @@ class ViaPointTask(Task):
         return ViaPointReference(self.via_point, self.via_time)
 
     def kinematics(self) -> Kinematics:
-        """Pinocchio model of the arm (for COACH's joint-space update)."""
+        """Pinocchio model of the arm (for COACH's joint-space update and Cartesian IK)."""
         if self.n_dofs == 1:
             raise ParameterError("the 1-DoF via-point task has no arm: its policy is the point")
         return planar_arm(self.n_dofs).kinematics()
 
-    def initial_primitive(self) -> DMP:
+    @cached_property
+    def _ik_kinematics(self) -> Kinematics:
+        return self.kinematics()
+
+    def _joint_primitive(self) -> DMP:
         dims = ("y",) if self.n_dofs == 1 else tuple(f"q{i}" for i in range(self.n_dofs))
         dmp = DMP(
             self.start,
@@ -104,14 +121,44 @@ class ViaPointTask(Task):
         demo = Demonstration(dmp.times, min_jerk(self.start, self.goal, dmp.times))
         return dmp.fit(demo, keep_endpoints=True)
 
+    def initial_primitive(self) -> DMP:
+        joint = self._joint_primitive()
+        if self.policy_space == "joint":
+            return joint
+        tip = planar_fk(joint.rollout().x, self.link_lengths)
+        dmp = DMP(
+            tip[0],
+            tip[-1],
+            duration=self.duration,
+            dt=self.dt,
+            n_basis=self.n_basis,
+            dims=("x", "y"),
+        )
+        return dmp.fit(Demonstration(joint.times, tip), keep_endpoints=True)
+
+    def joint_path(self, tip: FloatArray) -> FloatArray:
+        """Joint trajectory that executes a tip path ``(n, 2)``: IK per step, seeded."""
+        kin = self._ik_kinematics
+        q = np.empty((tip.shape[0], self.n_dofs))
+        for i in range(tip.shape[0]):
+            # seed with the previous joints extrapolated one step: stays on the
+            # executed branch and converges in ~2 iterations
+            seed = self.start if i == 0 else q[i - 1] if i == 1 else 2 * q[i - 1] - q[i - 2]
+            q[i] = kin.ik(tip[i], seed, tol=1e-6, max_iter=50).q
+        return q
+
     def task_positions(self, x: FloatArray) -> FloatArray:
-        return x if self.n_dofs == 1 else planar_fk(x, self.link_lengths)
+        if self.n_dofs == 1 or self.policy_space == "cartesian":
+            return x
+        return planar_fk(x, self.link_lengths)
 
     def via_index(self, times: FloatArray) -> int:
         return int(np.argmin(np.abs(times - self.via_time)))
 
     def evaluate(self, trajectory: Trajectory) -> CostBreakdown:
-        tip = self.task_positions(trajectory.x)
+        if self.policy_space == "cartesian":
+            trajectory = self._executed_in_joints(trajectory)
+        tip = planar_fk(trajectory.x, self.link_lengths) if self.n_dofs > 1 else trajectory.x
         i = self.via_index(trajectory.t)
         via = np.zeros(tip.shape[:-1])
         via[..., i] = self.via_weight * np.sum((tip[..., i, :] - self.via_point) ** 2, axis=-1)
@@ -119,3 +166,13 @@ class ViaPointTask(Task):
         weights = (d + 1 - np.arange(1, d + 1)).astype(float)
         acc = self.acceleration_term_weight * (trajectory.xdd**2 @ weights) / weights.sum()
         return CostBreakdown(via + acc, {"via_point": via, "acceleration": acc})
+
+    def _executed_in_joints(self, trajectory: Trajectory) -> Trajectory:
+        """The joint motion the IK makes of a tip trajectory (batches looped)."""
+        x = trajectory.x
+        flat = x.reshape(-1, *x.shape[-2:])
+        q = np.stack([self.joint_path(path) for path in flat]).reshape(*x.shape[:-1], self.n_dofs)
+        dt = trajectory.t[1] - trajectory.t[0]
+        qd = np.gradient(q, dt, axis=-2)
+        qdd = np.gradient(qd, dt, axis=-2)
+        return Trajectory(trajectory.t, q, qd, qdd)

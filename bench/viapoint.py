@@ -1,0 +1,418 @@
+"""Reproduce the paper's via-point experiments (§6.2.1, Figs. 16–21) with simulated teachers.
+
+    uv run python bench/viapoint.py            # full: 20 runs × 500 roll-outs, ~minutes
+    uv run python bench/viapoint.py --quick    # smoke test (CI)
+    coachd bench viapoint [--quick]            # the same
+
+Every condition × seed is one job of ``coachd.learning.experiment.run_viapoint``
+— the learning library the learner process uses. Jobs are spread over worker
+processes (one per core); workers report JSON lines on stdout (no pickling).
+Writes ``bench/results/viapoint/{results.json, table.md, *.png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from coachd.learning.experiment import LearnerSettings, run_viapoint
+from coachd.learning.tasks.viapoint import ViaPointTask
+
+OUT = Path(__file__).resolve().parent / "results" / "viapoint"
+
+# What the paper reports (§6.2.1); None where it gives no number.
+PAPER = {
+    1: {"note": "hybrid ~83 % faster than PS (an order of magnitude)"},
+    2: {"hybrid_95": 50, "ps_95": 210, "hybrid_final": 0.979, "ps_final": 0.992, "ratio": 4.0},
+    10: {"hybrid_95": 30, "ps_95": 330, "ratio": 11.0, "note": "PS reaches the hybrid by 500"},
+    50: {"hybrid_95": 25, "ps_95": None, "ps_final": 0.869, "note": "hybrid converged by 60"},
+}
+
+
+@dataclass(frozen=True)
+class Condition:
+    name: str
+    dofs: int
+    method: str  # "ps" | "hybrid"
+    space: str = "joint"
+    updater: str = "pi2"
+    wrong_sign: float = 0.0
+    delay: tuple[float, float] = (0.15, 0.25)
+    group: str = "main"
+
+    @property
+    def key(self) -> str:
+        return f"{self.dofs}dof/{self.name}"
+
+
+def conditions(quick: bool) -> list[Condition]:
+    dofs = (1, 2, 10, 50)
+    out: list[Condition] = []
+    for d in dofs:
+        out.append(Condition("PS", d, "ps"))
+        out.append(Condition("hybrid", d, "hybrid"))
+        if d >= 10:
+            out.append(Condition("PS cartesian", d, "ps", space="cartesian"))
+            out.append(Condition("hybrid cartesian", d, "hybrid", space="cartesian"))
+        if d in (2, 10):
+            out.append(Condition("PI-BB", d, "ps", updater="pibb"))
+    for d in dofs:
+        for wrong in (0.1, 0.2, 0.3):
+            out.append(
+                Condition(
+                    f"hybrid, {wrong:.0%} wrong", d, "hybrid", wrong_sign=wrong, group="teacher"
+                )
+            )
+        out.append(
+            Condition("hybrid, slow teacher", d, "hybrid", delay=(0.5, 1.0), group="teacher")
+        )
+    if quick:
+        out = [c for c in out if c.dofs in (1, 2, 10) and c.space == "joint"] + [
+            c for c in out if c.dofs == 10 and c.space == "cartesian"
+        ]
+    return out
+
+
+def settings_for(c: Condition) -> LearnerSettings:
+    base = LearnerSettings(updater=c.updater)  # type: ignore[arg-type]
+    teacher = replace(
+        base.teacher,
+        wrong_sign_probability=c.wrong_sign,
+        delay_min=c.delay[0],
+        delay_max=c.delay[1],
+    )
+    return replace(base, teacher=teacher)
+
+
+def run_job(c: Condition, seed: int, n_rollouts: int) -> dict[str, object]:
+    task = ViaPointTask(n_dofs=c.dofs, policy_space=c.space)  # type: ignore[arg-type]
+    curve = run_viapoint(
+        task,
+        method=c.method,
+        n_rollouts=n_rollouts,
+        seed=seed,  # type: ignore[arg-type]
+        settings=settings_for(c),
+    )
+    grid = [curve.at_rollout(n) for n in range(n_rollouts + 1)]
+    last = {k: float(v[-1]) for k, v in curve.components.items()}
+    return {
+        "key": c.key,
+        "seed": seed,
+        "relative": grid,
+        "presses": curve.presses.tolist(),
+        "guided_fraction": float(curve.guided.mean()),
+        "rollouts_to_95": curve.rollouts_to(0.95),
+        "initial_cost": float(curve.cost[0]),
+        "final_components": last,
+        "wall_time_s": curve.wall_time,
+    }
+
+
+# -- workers: JSON lines over pipes -------------------------------------------
+
+
+def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
+    spec = json.loads(jobs_file.read_text())
+    conds = {}
+    for c in spec["conditions"]:
+        fields = {k: v for k, v in c.items() if k != "key"}
+        conds[c["key"]] = Condition(**{**fields, "delay": tuple(fields["delay"])})
+    for i, (key, seed) in enumerate(spec["jobs"]):
+        if i % n_shards != shard:
+            continue
+        result = run_job(conds[key], seed, spec["n_rollouts"])
+        sys.stdout.write(json.dumps(result) + "\n")
+        sys.stdout.flush()
+
+
+def run_all(
+    conds: list[Condition], n_runs: int, n_rollouts: int, workers: int, out: Path
+) -> list[dict]:
+    from tqdm import tqdm
+
+    jobs = [(c.key, seed) for c in conds for seed in range(n_runs)]
+    # slow (Cartesian) jobs first, so the shards finish together
+    jobs.sort(key=lambda j: (0 if "cartesian" in j[0] else 1, j))
+    out.mkdir(parents=True, exist_ok=True)
+    spec_file = out / ".jobs.json"
+    spec_file.write_text(
+        json.dumps(
+            {
+                "conditions": [asdict(c) | {"key": c.key} for c in conds],
+                "jobs": jobs,
+                "n_rollouts": n_rollouts,
+            }
+        )
+    )
+    results: list[dict] = []
+    lock = threading.Lock()
+    bar = tqdm(total=len(jobs), desc="via-point runs", unit="run")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    procs = [
+        subprocess.Popen(
+            [sys.executable, __file__, "--worker", f"{i}/{workers}", "--jobs", str(spec_file)],
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for i in range(workers)
+    ]
+
+    def pump(proc: subprocess.Popen[str]) -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            with lock:
+                results.append(json.loads(line))
+                bar.update(1)
+
+    threads = [threading.Thread(target=pump, args=(p,)) for p in procs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    bar.close()
+    codes = [p.wait() for p in procs]
+    spec_file.unlink(missing_ok=True)
+    if any(codes) or len(results) != len(jobs):
+        raise SystemExit(f"workers failed (exit codes {codes}, {len(results)}/{len(jobs)} runs)")
+    return results
+
+
+# -- aggregation, table, plots -------------------------------------------------
+
+
+def summarise(conds: list[Condition], results: list[dict], n_rollouts: int) -> dict:
+    by_key: dict[str, list[dict]] = {}
+    for r in results:
+        by_key.setdefault(r["key"], []).append(r)
+    summary = {}
+    for c in conds:
+        runs = sorted(by_key[c.key], key=lambda r: r["seed"])
+        rel = np.array([r["relative"] for r in runs])
+        presses = np.array([r["presses"] for r in runs])
+        hits = np.array([r["rollouts_to_95"] for r in runs], dtype=float)
+        reached = hits[np.isfinite(hits)]
+        summary[c.key] = {
+            "condition": asdict(c),
+            "seeds": [r["seed"] for r in runs],
+            "relative_cost_mean": rel.mean(axis=0).tolist(),
+            "relative_cost_std": rel.std(axis=0).tolist(),
+            "relative_cost_min": rel.min(axis=0).tolist(),
+            "rollouts_to_95": hits.tolist(),
+            # runs that never got there count as "later than the budget", so the
+            # median stays honest when some runs fail
+            "rollouts_to_95_median": _median_hit(hits),
+            "reached_95": int(reached.size),
+            "final_reduction_mean": float(1 - rel[:, -1].mean()),
+            "final_reduction_std": float(rel[:, -1].std()),
+            "corrections_per_episode": presses.mean(axis=0).tolist(),
+            "corrections_first_10": float(presses[:, :10].mean()),
+            "guided_fraction": float(np.mean([r["guided_fraction"] for r in runs])),
+            "initial_cost": float(np.mean([r["initial_cost"] for r in runs])),
+            "final_components_mean": {
+                k: float(np.mean([r["final_components"][k] for r in runs]))
+                for k in runs[0]["final_components"]
+            },
+            "wall_time_s_total": float(sum(r["wall_time_s"] for r in runs)),
+        }
+    return summary
+
+
+def _median_hit(hits: np.ndarray) -> float | None:
+    m = float(np.median(np.where(np.isfinite(hits), hits, np.inf)))
+    return m if np.isfinite(m) else None
+
+
+def _fmt_hit(s: dict) -> str:
+    m = s["rollouts_to_95_median"]
+    n = len(s["seeds"])
+    return (
+        "never"
+        if m is None
+        else f"{m:.0f}" + ("" if s["reached_95"] == n else f" ({s['reached_95']}/{n})")
+    )
+
+
+def table(summary: dict, n_rollouts: int, n_runs: int) -> str:
+    lines = [
+        f"| DoF | method | roll-outs to 95 % (median) | paper | reduction at {n_rollouts} "
+        f"| paper | corrections/episode (first 10) |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+    ]
+    for s in summary.values():
+        c = s["condition"]
+        paper = PAPER.get(c["dofs"], {})
+        tag = "hybrid" if c["method"] == "hybrid" else "ps"
+        joint_main = c["space"] == "joint" and c["group"] == "main" and c["updater"] == "pi2"
+        p95 = paper.get(f"{tag}_95") if joint_main else None
+        pfin = paper.get(f"{tag}_final") if joint_main else None
+        red = f"{100 * s['final_reduction_mean']:.2f} % ± {100 * s['final_reduction_std']:.2f}"
+        lines.append(
+            f"| {c['dofs']} | {c['name']} | {_fmt_hit(s)} | {p95 if p95 else '—'} | {red} | "
+            f"{f'{100 * pfin:.1f} %' if pfin else '—'} | {s['corrections_first_10']:.2f} |"
+        )
+    lines.append("")
+    lines.append("Speed-up to 95 % (PS median / hybrid median, same run):")
+    lines.append("")
+    lines.append("| DoF | space | ours | paper |")
+    lines.append("| --- | --- | --- | --- |")
+    for d in sorted({s["condition"]["dofs"] for s in summary.values()}):
+        for space, suffix in (("joint", ""), ("cartesian", " cartesian")):
+            ps, hy = summary.get(f"{d}dof/PS{suffix}"), summary.get(f"{d}dof/hybrid{suffix}")
+            if not ps or not hy:
+                continue
+            a, b = ps["rollouts_to_95_median"], hy["rollouts_to_95_median"]
+            ours = f"{a / b:.1f}×" if a and b else ("PS never reached 95 %" if b else "—")
+            paper = PAPER.get(d, {}).get("ratio") if space == "joint" else None
+            note = PAPER.get(d, {}).get("note", "") if space == "joint" else ""
+            lines.append(
+                f"| {d} | {space} | {ours} | {f'{paper:.0f}×' if paper else note or '—'} |"
+            )
+    return "\n".join(lines)
+
+
+def plots(summary: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    colours = {
+        "PS": "tab:blue",
+        "hybrid": "tab:red",
+        "PS cartesian": "tab:cyan",
+        "hybrid cartesian": "tab:orange",
+        "PI-BB": "tab:green",
+    }
+    dofs = sorted({s["condition"]["dofs"] for s in summary.values()})
+    for d in dofs:
+        fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)
+        for s in summary.values():
+            c = s["condition"]
+            if c["dofs"] != d or c["group"] != "main":
+                continue
+            mean = np.maximum(np.array(s["relative_cost_mean"]), 1e-6)
+            std = np.array(s["relative_cost_std"])
+            x = np.arange(mean.size)
+            ax.plot(x, mean, color=colours.get(c["name"]), label=c["name"])
+            # on a log axis mean − std can be ≤ 0: stop the band at the best run
+            low = np.maximum(mean - std, np.maximum(s["relative_cost_min"], 1e-6))
+            ax.fill_between(
+                x,
+                low,
+                mean + std,
+                color=colours.get(c["name"]),
+                alpha=0.15,
+            )
+        ax.set_yscale("log")
+        ax.set_xlabel("roll-outs")
+        ax.set_ylabel("cost / initial cost")
+        ax.set_title(f"{d}-DoF via-point: mean ± 1 std of {len(s['seeds'])} runs")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        path = out / f"viapoint_{d}dof.png"
+        fig.savefig(path)
+        plt.close(fig)
+        paths.append(path)
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0), dpi=110)  # Fig. 21
+    for d in dofs:
+        s = summary[f"{d}dof/hybrid"]
+        ax.plot(np.array(s["corrections_per_episode"])[:100], label=f"{d} DoF")
+    ax.set_xlabel("episode")
+    ax.set_ylabel("key presses per episode (hybrid)")
+    ax.set_title("Corrections advised by the simulated teacher")
+    ax.grid(True, alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    path = out / "viapoint_corrections.png"
+    fig.savefig(path)
+    plt.close(fig)
+    paths.append(path)
+
+    fig, axes = plt.subplots(1, len(dofs), figsize=(3.2 * len(dofs), 3.4), dpi=110, sharey=True)
+    for ax, d in zip(np.atleast_1d(axes), dofs, strict=True):
+        for key, s in summary.items():
+            c = s["condition"]
+            if c["dofs"] != d or not (
+                c["group"] == "teacher" or key.endswith("dof/hybrid") or key.endswith("dof/PS")
+            ):
+                continue
+            ax.plot(np.maximum(s["relative_cost_mean"], 1e-6), label=c["name"])
+        ax.set_yscale("log")
+        ax.set_title(f"{d} DoF")
+        ax.set_xlabel("roll-outs")
+        ax.grid(True, which="both", alpha=0.3)
+    np.atleast_1d(axes)[0].set_ylabel("cost / initial cost")
+    np.atleast_1d(axes)[-1].legend(fontsize=7)
+    fig.suptitle("Teacher quality: wrong-sign rate and a slow (0.5–1.0 s) teacher")
+    fig.tight_layout()
+    path = out / "viapoint_teachers.png"
+    fig.savefig(path)
+    plt.close(fig)
+    paths.append(path)
+    return paths
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--quick", action="store_true", help="2 runs × 40 roll-outs, D ≤ 10")
+    ap.add_argument("--runs", type=int, default=None)
+    ap.add_argument("--rollouts", type=int, default=None)
+    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        shard, n = (int(v) for v in args.worker.split("/"))
+        worker_main(args.jobs, shard, n)
+        return 0
+    n_runs = args.runs or (2 if args.quick else 20)
+    n_rollouts = args.rollouts or (40 if args.quick else 500)
+    conds = conditions(args.quick)
+    t0 = time.perf_counter()
+    results = run_all(conds, n_runs, n_rollouts, max(1, args.workers), args.out)
+    wall = time.perf_counter() - t0
+    summary = summarise(conds, results, n_rollouts)
+    md = table(summary, n_rollouts, n_runs)
+    args.out.mkdir(parents=True, exist_ok=True)
+    figures = plots(summary, args.out)
+    defaults = LearnerSettings()
+    doc = {
+        "benchmark": "viapoint",
+        "paper_section": "6.2.1",
+        "quick": args.quick,
+        "runs": n_runs,
+        "rollouts": n_rollouts,
+        "workers": args.workers,
+        "wall_time_s": wall,
+        "machine": {"cpus": os.cpu_count()},
+        "defaults": {"learner": asdict(defaults)},
+        "paper": PAPER,
+        "conditions": summary,
+    }
+    (args.out / "results.json").write_text(json.dumps(doc, indent=1, default=str))
+    header = (
+        f"Via-point benchmark: {n_runs} runs × {n_rollouts} roll-outs per condition, "
+        f"{len(results)} runs in {wall:.0f} s on {args.workers} workers.\n\n"
+    )
+    (args.out / "table.md").write_text(header + md + "\n")
+    print(header + md)
+    print("\nwrote", args.out / "results.json", *[str(f) for f in figures], sep="\n  ")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
