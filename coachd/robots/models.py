@@ -29,6 +29,8 @@ class RobotModel:
     task_axes: tuple[int, ...]
     urdf_path: Path | None = None
     link_lengths: tuple[float, ...] | None = None  # planar arms only
+    # where "package://<name>/" mesh URIs of the URDF point to
+    package_dirs: tuple[tuple[str, Path], ...] = ()
 
     def kinematics(self) -> Kinematics:
         model = pin.buildModelFromXML(self.urdf)
@@ -77,4 +79,33 @@ def ur5() -> RobotModel:
     """The UR5 of example-robot-data, task frame ``tool0``, task space = position (x, y, z)."""
     root = example_robot_data_dir()
     path = root / "robots" / "ur_description" / "urdf" / "ur5_robot.urdf"
-    return RobotModel("ur5", path.read_text(), "tool0", (0, 1, 2), urdf_path=path)
+    return RobotModel(
+        "ur5",
+        path.read_text(),
+        "tool0",
+        (0, 1, 2),
+        urdf_path=path,
+        package_dirs=(("example-robot-data", root),),
+    )
+
+
+DESCRIPTIONS = Path(__file__).resolve().parent / "descriptions"
+
+
+def iiwa14() -> RobotModel:
+    """KUKA LBR iiwa 14 R820, described by us (descriptions/iiwa14.urdf), task frame ``flange``."""
+    path = DESCRIPTIONS / "iiwa14.urdf"
+    return RobotModel("iiwa14", path.read_text(), "flange", (0, 1, 2), urdf_path=path)
+
+
+def robot_by_name(name: str) -> RobotModel:
+    """``planar_<N>dof``, ``planar_3dof``, ``ur5`` or ``iiwa14``."""
+    if name == "ur5":
+        return ur5()
+    if name == "iiwa14":
+        return iiwa14()
+    if name == "planar_3dof":
+        return planar_arm_3dof()
+    if name.startswith("planar_") and name.endswith("dof") and name[7:-3].isdigit():
+        return planar_arm(int(name[7:-3]))
+    raise KinematicsError(f"unknown robot {name!r}; use ur5, iiwa14, planar_3dof or planar_<N>dof")

@@ -6,7 +6,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-_LINK_RADIUS = 0.01  # visual/collision cylinder radius, metres
+_LINK_RADIUS = 0.01  # visual cylinder radius, metres
 _DENSITY = 2700.0  # aluminium, kg/m³: gives plausible masses for the sim driver
 
 
@@ -22,12 +22,14 @@ def _rod_inertial(length: float) -> str:
 
 
 def _rod_geometry(length: float) -> str:
-    # URDF cylinders lie along z; turn them onto the link's x axis.
+    # URDF cylinders lie along z; turn them onto the link's x axis. Visual only:
+    # the arms are abstract benchmark arms, and with 50 links of 2 cm their
+    # rods would overlap non-adjacent neighbours and jam a physics engine.
     geom = (
         f'<origin xyz="{length / 2:.9g} 0 0" rpy="0 1.5707963267948966 0"/>'
         f'<geometry><cylinder radius="{_LINK_RADIUS}" length="{length:.9g}"/></geometry>'
     )
-    return f"<visual>{geom}</visual><collision>{geom}</collision>"
+    return f"<visual>{geom}</visual>"
 
 
 def planar_arm_urdf(

@@ -1,0 +1,99 @@
+"""Ruckig jerk-limited filter: every target passes through it before the safety gate.
+
+``follow(target, target_velocity)`` steps toward a moving target (position
+interface); ``stop()`` decelerates to standstill (velocity interface, target
+velocity 0); both are one ``update`` of Ruckig per cycle on preallocated
+parameters. Ruckig's community edition does not enforce position limits
+(the gate does) and its intermediate waypoints call a cloud service — never
+used here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+
+from coachd.errors import CoachdError
+from coachd.validation import as_finite_array
+
+FloatArray = NDArray[np.float64]
+
+
+class MotionFilterError(CoachdError):
+    """Ruckig rejected its input (e.g. a target state it cannot reach within limits)."""
+
+
+class MotionFilter:
+    def __init__(
+        self,
+        period: float,
+        max_velocity: ArrayLike,
+        max_acceleration: ArrayLike,
+        max_jerk: ArrayLike,
+    ):
+        v = as_finite_array("max_velocity", max_velocity, (None,))
+        n = v.size
+        a = as_finite_array("max_acceleration", max_acceleration, (n,))
+        j = as_finite_array("max_jerk", max_jerk, (n,))
+        if np.any(v <= 0) or np.any(a <= 0) or np.any(j <= 0):
+            raise CoachdError("velocity, acceleration and jerk limits must be > 0")
+        self.n = n
+        self._otg = Ruckig(n, period)
+        self._inp = InputParameter(n)
+        self._out = OutputParameter(n)
+        self._inp.max_velocity = v
+        self._inp.max_acceleration = a
+        self._inp.max_jerk = j
+        self.position = np.zeros(n)
+        self.velocity = np.zeros(n)
+        self.acceleration = np.zeros(n)
+        self._zeros = [0.0] * n
+
+    def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
+        """Start from the measured state (at activation, after a fault)."""
+        q = np.asarray(q, dtype=float)
+        self._inp.current_position = q
+        self._inp.current_velocity = self._zeros if qd is None else np.asarray(qd, dtype=float)
+        self._inp.current_acceleration = self._zeros
+        self.position[:] = q
+        self.velocity[:] = 0.0 if qd is None else qd
+        self.acceleration[:] = 0.0
+
+    def _step(self) -> bool:
+        result = self._otg.update(self._inp, self._out)
+        if result not in (Result.Working, Result.Finished):
+            raise MotionFilterError(f"Ruckig update failed: {result}")
+        self._out.pass_to_input(self._inp)
+        self.position[:] = self._out.new_position
+        self.velocity[:] = self._out.new_velocity
+        self.acceleration[:] = self._out.new_acceleration
+        return result == Result.Finished
+
+    def follow(
+        self,
+        target: FloatArray,
+        target_velocity: FloatArray | None = None,
+        target_acceleration: FloatArray | None = None,
+    ) -> bool:
+        """One step toward the target state; True once it is reached (at rest if no velocity).
+
+        Feeding the moving target's velocity and acceleration keeps the lag to
+        about one cycle; a bare position target would be chased time-optimally
+        and lag by several.
+        """
+        inp = self._inp
+        inp.control_interface = ControlInterface.Position
+        inp.target_position = target
+        inp.target_velocity = self._zeros if target_velocity is None else target_velocity
+        inp.target_acceleration = (
+            self._zeros if target_acceleration is None else target_acceleration
+        )
+        return self._step()
+
+    def stop(self) -> bool:
+        """One step of a jerk-limited stop; True once at standstill."""
+        inp = self._inp
+        inp.control_interface = ControlInterface.Velocity
+        inp.target_velocity = self._zeros
+        return self._step()

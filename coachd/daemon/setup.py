@@ -1,0 +1,70 @@
+"""Assemble a daemon core from plain settings (the YAML profiles build on this)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from coachd.daemon.core import DaemonCore, LoopConfig
+from coachd.daemon.executor import Executor
+from coachd.daemon.motion_filter import MotionFilter
+from coachd.daemon.record import RolloutRecord
+from coachd.drivers.base import Driver
+from coachd.drivers.mujoco_sim import MujocoDriver, MujocoParams
+from coachd.learning.primitive import LinearPrimitive
+from coachd.robots.models import RobotModel
+from coachd.safety.gate import SafetyGate
+from coachd.safety.limits import SafetyLimits
+
+
+@dataclass(frozen=True)
+class MotionLimits:
+    """Per-joint limits for Ruckig and the gate (scalars broadcast to every joint)."""
+
+    velocity: float | tuple[float, ...]
+    acceleration: float | tuple[float, ...]
+    jerk: float | tuple[float, ...]
+    workspace_min: tuple[float, float, float] = (-2.0, -2.0, -2.0)
+    workspace_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
+
+    def per_joint(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        return tuple(
+            np.broadcast_to(np.asarray(v, float), (n,)).copy()  # type: ignore[return-value]
+            for v in (self.velocity, self.acceleration, self.jerk)
+        )
+
+
+@dataclass(frozen=True)
+class SimSetup:
+    robot: RobotModel
+    primitive: LinearPrimitive
+    space: Literal["joint", "cartesian"]
+    limits: MotionLimits
+    loop: LoopConfig
+    mujoco: MujocoParams = field(default_factory=MujocoParams)
+    initial_q: tuple[float, ...] | None = None
+
+
+def build_core(
+    setup: SimSetup,
+    driver: Driver | None = None,
+    on_rollout: Callable[[RolloutRecord], None] | None = None,
+    ik_seed: ArrayLike | None = None,
+) -> DaemonCore:
+    kin = setup.robot.kinematics()
+    n = kin.n_joints
+    v, a, j = setup.limits.per_joint(n)
+    if driver is None:
+        driver = MujocoDriver(setup.robot, setup.loop.period, setup.mujoco, setup.initial_q)
+    seed = ik_seed if ik_seed is not None else setup.initial_q
+    executor = Executor(setup.primitive, kin, setup.space, ik_seed=seed)
+    limits = SafetyLimits.for_robot(
+        kin.lower, kin.upper, v, (setup.limits.workspace_min, setup.limits.workspace_max)
+    )
+    gate = SafetyGate(limits, setup.robot.kinematics(), setup.loop.period)
+    motion = MotionFilter(setup.loop.period, v, a, j)
+    return DaemonCore(driver, executor, motion, gate, setup.loop, on_rollout)

@@ -1,0 +1,117 @@
+"""Pacing to absolute deadlines and per-cycle timing statistics.
+
+Sleep to ``spin`` before the deadline, then spin on the clock: plain sleep
+is ~100 µs late on this kind of machine, sleep-then-spin ~0.1 µs at p50
+(ecosystem.md). Statistics live in preallocated arrays; percentiles are
+computed on demand, outside the loop.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class TimingSummary:
+    cycles: int
+    late_cycles: int
+    missed_deadlines: int
+    max_consecutive_misses: int
+    lateness_p50_us: float
+    lateness_p99_us: float
+    lateness_p999_us: float
+    lateness_max_us: float
+    work_p50_us: float
+    work_p99_us: float
+    work_max_us: float
+
+
+class CycleStats:
+    """Lateness and work time of the last ``capacity`` cycles, plus running counters."""
+
+    def __init__(self, period: float, capacity: int = 1 << 17, late_threshold: float = 100e-6):
+        self.period_ns = round(period * 1e9)
+        self.late_ns = round(late_threshold * 1e9)
+        self.lateness_ns: NDArray[np.int64] = np.zeros(capacity, dtype=np.int64)
+        self.work_ns: NDArray[np.int64] = np.zeros(capacity, dtype=np.int64)
+        self.cycles = 0
+        self.late_cycles = 0
+        self.missed = 0
+        self.consecutive_misses = 0
+        self.max_consecutive = 0
+
+    def reset(self) -> None:
+        self.cycles = self.late_cycles = self.missed = 0
+        self.consecutive_misses = self.max_consecutive = 0
+
+    def record(self, lateness_ns: int, work_ns: int) -> None:
+        i = self.cycles % self.lateness_ns.size
+        self.lateness_ns[i] = lateness_ns
+        self.work_ns[i] = work_ns
+        self.cycles += 1
+        if lateness_ns > self.late_ns:
+            self.late_cycles += 1
+        if lateness_ns >= self.period_ns:  # the cycle started a whole period late
+            self.missed += 1
+            self.consecutive_misses += 1
+            if self.consecutive_misses > self.max_consecutive:
+                self.max_consecutive = self.consecutive_misses
+        else:
+            self.consecutive_misses = 0
+
+    def summary(self) -> TimingSummary:
+        n = min(self.cycles, self.lateness_ns.size)
+        if n == 0:
+            return TimingSummary(0, 0, 0, 0, *([float("nan")] * 7))
+        lat = self.lateness_ns[:n] / 1e3
+        work = self.work_ns[:n] / 1e3
+        p = np.percentile(lat, [50, 99, 99.9])
+        w = np.percentile(work, [50, 99])
+        return TimingSummary(
+            self.cycles,
+            self.late_cycles,
+            self.missed,
+            self.max_consecutive,
+            float(p[0]),
+            float(p[1]),
+            float(p[2]),
+            float(lat.max()),
+            float(w[0]),
+            float(w[1]),
+            float(work.max()),
+        )
+
+
+class Pacer:
+    """Absolute-deadline pacing; ``wait()`` returns how late this cycle starts (ns)."""
+
+    def __init__(self, period: float, spin: float = 200e-6, enabled: bool = True):
+        self.period_ns = round(period * 1e9)
+        self.spin_ns = round(spin * 1e9)
+        self.enabled = enabled
+        self.deadline = 0
+
+    def start(self) -> None:
+        self.deadline = time.perf_counter_ns() + self.period_ns
+
+    def wait(self) -> int:
+        if not self.enabled:
+            return 0
+        clock = time.perf_counter_ns
+        remaining = self.deadline - clock() - self.spin_ns
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
+        while clock() < self.deadline:
+            pass
+        now = clock()
+        lateness = now - self.deadline
+        self.deadline += self.period_ns
+        if lateness >= self.period_ns:
+            # overran: skip the deadlines already passed rather than bursting to catch up
+            skipped = lateness // self.period_ns
+            self.deadline += skipped * self.period_ns
+        return lateness

@@ -1,0 +1,71 @@
+"""Preview a parameter set over its whole horizon before it may move the robot."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from coachd.robots.kinematics import Kinematics
+from coachd.safety.limits import (
+    PreviewRejected,
+    SafetyAction,
+    SafetyEvent,
+    SafetyLimits,
+    SafetyRule,
+)
+
+FloatArray = NDArray[np.float64]
+
+
+def preview_joint_path(q: FloatArray, t: FloatArray, limits: SafetyLimits, kin: Kinematics) -> None:
+    """Raise :class:`PreviewRejected` if the joint path ``q`` (n, n_joints) leaves a limit."""
+    events: list[SafetyEvent] = []
+    if not np.isfinite(q).all():
+        events.append(
+            SafetyEvent(
+                0.0, SafetyRule.NOT_FINITE, SafetyAction.FAULT, "preview contains NaN or Inf"
+            )
+        )
+        raise PreviewRejected("policy preview is not finite", events)
+    outside = (q < limits.q_min) | (q > limits.q_max)
+    if outside.any():
+        i, j = np.argwhere(outside)[0]
+        events.append(
+            SafetyEvent(
+                float(t[i]),
+                SafetyRule.JOINT_WINDOW,
+                SafetyAction.FAULT,
+                f"joint {j} reaches {q[i, j]:.3f} rad at t = {t[i]:.3f} s",
+            )
+        )
+    if q.shape[0] > 1:
+        speed = np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None]
+        fast = speed > limits.v_max
+        if fast.any():
+            i, j = np.argwhere(fast)[0]
+            events.append(
+                SafetyEvent(
+                    float(t[i]),
+                    SafetyRule.VELOCITY,
+                    SafetyAction.FAULT,
+                    f"joint {j} needs {speed[i, j]:.3f} rad/s at t = "
+                    f"{t[i]:.3f} s (limit {limits.v_max[j]:.3f})",
+                )
+            )
+    for i in range(q.shape[0]):
+        pin.framesForwardKinematics(kin.model, kin.data, q[i])
+        p = kin.data.oMf[kin.frame_id].translation
+        if (p < limits.workspace_min).any() or (p > limits.workspace_max).any():
+            events.append(
+                SafetyEvent(
+                    float(t[i]),
+                    SafetyRule.WORKSPACE,
+                    SafetyAction.FAULT,
+                    f"tool at {np.round(p, 3).tolist()} at t = {t[i]:.3f} s "
+                    "is outside the workspace box",
+                )
+            )
+            break
+    if events:
+        raise PreviewRejected("; ".join(e.detail for e in events), events)
