@@ -22,6 +22,15 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _daemon(args: argparse.Namespace) -> int:
+    import logging
+
+    from coachd.daemon.main import main as daemon_main
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    return daemon_main(args)
+
+
 def _bench(args: argparse.Namespace) -> int:
     """Run a script of the repository's bench/ folder with the remaining arguments."""
     import runpy
@@ -53,6 +62,18 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=0)
     demo.add_argument("--out", default="runs/demo", help="folder for the plot and JSON")
     demo.set_defaults(func=_demo)
+
+    daemon = sub.add_parser("daemon", help="run the control daemon (MuJoCo sim profiles)")
+    daemon.add_argument("--profile", default="sim", help="sim, sim-iiwa or sim-ur5")
+    daemon.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")
+    daemon.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    daemon.add_argument("--rate", type=float, default=None, help="loop rate in Hz")
+    daemon.add_argument("--fast", action="store_true", help="no pacing: faster than real time")
+    daemon.add_argument(
+        "--realtime-priority", type=int, default=None, help="SCHED_FIFO priority (when permitted)"
+    )
+    daemon.add_argument("--lock-memory", action="store_true", help="mlockall (when permitted)")
+    daemon.set_defaults(func=_daemon)
 
     bench = sub.add_parser("bench", help="run a benchmark of bench/ (e.g. viapoint --quick)")
     bench.add_argument("name", help="benchmark name: viapoint")

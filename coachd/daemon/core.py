@@ -21,6 +21,7 @@ from __future__ import annotations
 import gc
 import logging
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
@@ -104,9 +105,11 @@ class DaemonCore:
         self.rollouts = 0
         self._settle_left = 0
         self._settle_cycles = settle_cycles
-        self._request: str | None = None
+        self._requests: deque[str] = deque(maxlen=8)
         self._stopping = False
+        self._abort = False
         self._started = False
+        self._stamps = np.zeros(5, dtype=np.int64)  # end of read, executor, filter, gate, write
         self.time = 0.0
 
     # -- operator API (queued, applied at the next cycle boundary) -------------
@@ -130,7 +133,7 @@ class DaemonCore:
         self._queue("rearm")
 
     def _queue(self, request: str) -> None:
-        self._request = request
+        self._requests.append(request)
 
     def load_policy(self, weights: ArrayLike, version: int) -> None:
         """Preview a parameter set over its whole horizon; queue it if safe.
@@ -140,7 +143,7 @@ class DaemonCore:
         """
         path = self.executor.joint_path(weights)
         preview_joint_path(path, self.executor.primitive.times, self.gate.limits, self.gate.kin)
-        self.executor.load(weights, version)
+        self.executor.load(weights, version, start_q=path[0])
 
     # -- running ------------------------------------------------------------------
 
@@ -183,15 +186,24 @@ class DaemonCore:
         return other if self.rollouts else None
 
     @property
+    def settled(self) -> bool:
+        """No queued request and no stop ramp in progress."""
+        return not self._requests and not self._stopping
+
+    @property
     def events(self) -> list[SafetyEvent]:
         return self.gate.events
 
     def cycle(self) -> None:
         lateness = self.pacer.wait() if self.driver.clocking is Clocking.SELF else 0
-        t0 = time.perf_counter_ns()
+        clock = time.perf_counter_ns
+        stamps = self._stamps
+        stamps[:] = 0
+        t0 = clock()
         drv = self.driver
         drv.read(self.state)  # (1) robot-clocked drivers block here
         self.time = self.state.t
+        stamps[0] = clock()
 
         if drv.health.faulted and self.phase is not Phase.FAULT:
             f = drv.health.faults[-1]
@@ -214,6 +226,7 @@ class DaemonCore:
             target = self._hold
         elif phase is Phase.MOVING_TO_START:
             target = self._start
+        stamps[1] = clock()
 
         if drv.lifecycle is Lifecycle.ACTIVE:
             try:  # (4)
@@ -227,6 +240,7 @@ class DaemonCore:
                 self._enter_fault()
                 finished = self.filter.stop()
             self.command[:] = self.filter.position
+            stamps[2] = clock()
             verdict = self.gate.check(
                 self.time,
                 self.command,
@@ -240,17 +254,21 @@ class DaemonCore:
                 np.clip(
                     self.command, self.gate.limits.q_min, self.gate.limits.q_max, out=self.command
                 )
+            stamps[3] = clock()
             drv.write(self.command)  # (6)
+            stamps[4] = clock()
+            if phase in (Phase.EXECUTING, Phase.SETTLING):
+                self._record_sample(lateness)  # (7)
             self._advance(finished)
         else:
             idle = getattr(drv, "advance", None)
             if idle is not None:  # a simulated plant keeps time while nobody commands it
                 idle()
-
-        if self.phase in (Phase.EXECUTING, Phase.SETTLING):
-            self._record_sample(lateness)  # (7)
-        work = time.perf_counter_ns() - t0
-        self.stats.record(lateness, work)
+        if self._abort:  # a fault or a stop ended the roll-out during this cycle
+            self._abort = False
+            self._finish_rollout(completed=False)
+        work = clock() - t0
+        self.stats.record(lateness, work, t0, stamps)
         if self.stats.consecutive_misses >= self.config.max_consecutive_misses:
             self.gate.fault(
                 self.time,
@@ -289,9 +307,9 @@ class DaemonCore:
             self._hold[:] = self.filter.position
 
     def _apply_request(self) -> None:
-        req, self._request = self._request, None
-        if req is None:
+        if not self._requests:
             return
+        req = self._requests.popleft()  # one per cycle, in the order given
         phase = self.phase
         drv = self.driver
         if req == "arm" and phase is Phase.DISARMED:
@@ -307,8 +325,7 @@ class DaemonCore:
             self._start[:] = self.executor.start_pose()
             self.phase = Phase.MOVING_TO_START
         elif req == "stop" and phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING):
-            if phase is not Phase.MOVING_TO_START:
-                self._finish_rollout(completed=False)
+            self._abort = phase is not Phase.MOVING_TO_START
             self._stopping = True
             self.phase = Phase.ARMED
         elif req == "rearm" and phase is Phase.FAULT:
@@ -329,7 +346,7 @@ class DaemonCore:
 
     def _enter_fault(self) -> None:
         if self.phase in (Phase.EXECUTING, Phase.SETTLING):
-            self._finish_rollout(completed=False)
+            self._abort = True
         self.phase = Phase.FAULT
         self._stopping = True
         log.error("FAULT: %s", self.gate.latched.detail if self.gate.latched else "driver")

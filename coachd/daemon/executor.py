@@ -63,6 +63,10 @@ class Executor:
             else as_finite_array("ik_seed", ik_seed, (kinematics.n_joints,)).copy()
         )
         self.ik_error = 0.0
+        self._sample = 0
+        # start poses are computed when a parameter set arrives, never inside a cycle
+        self._start_q = self.joint_path()[0]
+        self._pending_start_q = self._start_q.copy()
 
     @property
     def weights(self) -> FloatArray:
@@ -78,16 +82,24 @@ class Executor:
 
     @property
     def phase(self) -> float:
-        return min(self._stepper.index / (self.primitive.n_samples - 1), 1.0)
+        """Phase of the sample the last ``step`` produced, 0 … 1."""
+        return min(self._sample / (self.primitive.n_samples - 1), 1.0)
 
-    def load(self, weights: ArrayLike, version: int) -> None:
-        """Queue a parameter set; it takes effect at the start of the next cycle."""
-        self._pending[:] = as_finite_array("weights", weights, self.primitive.layout.shape)
+    def load(self, weights: ArrayLike, version: int, start_q: ArrayLike | None = None) -> None:
+        """Queue a parameter set; it takes effect at the start of the next cycle.
+
+        ``start_q`` is its first joint pose (the preview has it); computed here if not given.
+        """
+        w = as_finite_array("weights", weights, self.primitive.layout.shape)
+        start = self.joint_path(w)[0] if start_q is None else start_q
+        self._pending[:] = w
+        self._pending_start_q[:] = start
         self._pending_version = int(version)
         self.has_pending = True
 
     def _swap(self) -> None:
         self._weights, self._pending = self._pending, self._weights
+        self._start_q, self._pending_start_q = self._pending_start_q, self._start_q
         self.version = self._pending_version
         self.has_pending = False
 
@@ -109,8 +121,8 @@ class Executor:
         return q
 
     def start_pose(self) -> FloatArray:
-        """Joint pose of the primitive's first sample (where MOVING_TO_START goes)."""
-        q0 = self.joint_path()[0]
+        """Joint pose of the first sample of the parameter set the next roll-out runs."""
+        q0 = self._pending_start_q if self.has_pending else self._start_q
         self._seed[:] = q0
         return q0
 
@@ -118,7 +130,8 @@ class Executor:
         """Target for this cycle; advances the primitive by one sample."""
         if self.has_pending:
             self._swap()
-        first = self._stepper.index == 0
+        self._sample = self._stepper.index
+        first = self._sample == 0
         y = self._stepper.step(self._weights)
         if self.space == "joint":
             self.q_target[:] = y
@@ -126,18 +139,16 @@ class Executor:
             self.qdd_target[:] = self._stepper.acceleration
             self.x_task[:] = self.kin.fk(y)
         else:
-            result = self.kin.ik(y, self._seed, max_iter=self.ik_iterations, tol=1e-6)
+            self.ik_error = self.kin.ik_step_into(y, self._seed, self.ik_iterations)
             self._qd_prev[:] = self.qd_target
             if first:
                 self.qd_target[:] = 0.0
             else:  # joint velocity and acceleration of the IK solution, by differences
-                np.subtract(result.q, self.q_target, out=self.qd_target)
+                np.subtract(self._seed, self.q_target, out=self.qd_target)
                 self.qd_target /= self._dt
             np.subtract(self.qd_target, self._qd_prev, out=self.qdd_target)
             self.qdd_target /= self._dt
-            self.q_target[:] = result.q
-            self._seed[:] = result.q
-            self.ik_error = result.error
+            self.q_target[:] = self._seed
             self.x_task[:] = y
         if self.done:  # the last sample: come to rest on it
             self.qd_target[:] = 0.0

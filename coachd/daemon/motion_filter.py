@@ -12,7 +12,14 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from ruckig import ControlInterface, InputParameter, OutputParameter, Result, Ruckig
+from ruckig import (
+    ControlInterface,
+    InputParameter,
+    OutputParameter,
+    Result,
+    Ruckig,
+    RuckigError,
+)
 
 from coachd.errors import CoachdError
 from coachd.validation import as_finite_array
@@ -49,6 +56,10 @@ class MotionFilter:
         self.velocity = np.zeros(n)
         self.acceleration = np.zeros(n)
         self._zeros = [0.0] * n
+        self._v_max, self._a_max = v, a
+        self._v_min, self._a_min = -v, -a
+        self._ff_v = np.zeros(n)
+        self._ff_a = np.zeros(n)
 
     def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
         """Start from the measured state (at activation, after a fault)."""
@@ -61,7 +72,10 @@ class MotionFilter:
         self.acceleration[:] = 0.0
 
     def _step(self) -> bool:
-        result = self._otg.update(self._inp, self._out)
+        try:
+            result = self._otg.update(self._inp, self._out)
+        except RuckigError as exc:
+            raise MotionFilterError(f"Ruckig rejected its input: {exc}") from exc
         if result not in (Result.Working, Result.Finished):
             raise MotionFilterError(f"Ruckig update failed: {result}")
         self._out.pass_to_input(self._inp)
@@ -85,10 +99,20 @@ class MotionFilter:
         inp = self._inp
         inp.control_interface = ControlInterface.Position
         inp.target_position = target
-        inp.target_velocity = self._zeros if target_velocity is None else target_velocity
-        inp.target_acceleration = (
-            self._zeros if target_acceleration is None else target_acceleration
-        )
+        # Ruckig refuses a target state beyond its limits; the feed-forward of a
+        # policy that asks for more is clipped (the position target never is)
+        if target_velocity is None:
+            inp.target_velocity = self._zeros
+        else:
+            np.minimum(target_velocity, self._v_max, out=self._ff_v)  # np.clip costs 6× more
+            np.maximum(self._ff_v, self._v_min, out=self._ff_v)
+            inp.target_velocity = self._ff_v
+        if target_acceleration is None:
+            inp.target_acceleration = self._zeros
+        else:
+            np.minimum(target_acceleration, self._a_max, out=self._ff_a)
+            np.maximum(self._ff_a, self._a_min, out=self._ff_a)
+            inp.target_acceleration = self._ff_a
         return self._step()
 
     def stop(self) -> bool:

@@ -9,7 +9,7 @@ computed on demand, outside the loop.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,16 +28,27 @@ class TimingSummary:
     work_p50_us: float
     work_p99_us: float
     work_max_us: float
+    stage_p50_us: dict[str, float] = field(default_factory=dict)
+    stage_p99_us: dict[str, float] = field(default_factory=dict)
+
+
+STAGES = ("read", "executor", "filter", "gate", "write")
 
 
 class CycleStats:
-    """Lateness and work time of the last ``capacity`` cycles, plus running counters."""
+    """Lateness, work time and per-stage cost of the last ``capacity`` cycles, plus counters.
+
+    Stages: ``read`` (driver state), ``executor`` (primitive + IK), ``filter``
+    (Ruckig), ``gate`` (safety), ``write`` (driver command; for the MuJoCo
+    driver this includes the physics step).
+    """
 
     def __init__(self, period: float, capacity: int = 1 << 17, late_threshold: float = 100e-6):
         self.period_ns = round(period * 1e9)
         self.late_ns = round(late_threshold * 1e9)
         self.lateness_ns: NDArray[np.int64] = np.zeros(capacity, dtype=np.int64)
         self.work_ns: NDArray[np.int64] = np.zeros(capacity, dtype=np.int64)
+        self.stage_ns: NDArray[np.int64] = np.zeros((capacity, len(STAGES)), dtype=np.int64)
         self.cycles = 0
         self.late_cycles = 0
         self.missed = 0
@@ -48,10 +59,25 @@ class CycleStats:
         self.cycles = self.late_cycles = self.missed = 0
         self.consecutive_misses = self.max_consecutive = 0
 
-    def record(self, lateness_ns: int, work_ns: int) -> None:
+    def record(
+        self,
+        lateness_ns: int,
+        work_ns: int,
+        start_ns: int = 0,
+        stamps: NDArray[np.int64] | None = None,
+    ) -> None:
         i = self.cycles % self.lateness_ns.size
         self.lateness_ns[i] = lateness_ns
         self.work_ns[i] = work_ns
+        if stamps is not None:
+            row = self.stage_ns[i]
+            prev = start_ns
+            for k in range(len(STAGES)):  # a stage that did not run costs 0
+                if stamps[k]:
+                    row[k] = stamps[k] - prev
+                    prev = stamps[k]
+                else:
+                    row[k] = 0
         self.cycles += 1
         if lateness_ns > self.late_ns:
             self.late_cycles += 1
@@ -71,6 +97,9 @@ class CycleStats:
         work = self.work_ns[:n] / 1e3
         p = np.percentile(lat, [50, 99, 99.9])
         w = np.percentile(work, [50, 99])
+        stages = self.stage_ns[:n] / 1e3
+        s50 = np.percentile(stages, 50, axis=0)
+        s99 = np.percentile(stages, 99, axis=0)
         return TimingSummary(
             self.cycles,
             self.late_cycles,
@@ -83,6 +112,8 @@ class CycleStats:
             float(w[0]),
             float(w[1]),
             float(work.max()),
+            {k: float(v) for k, v in zip(STAGES, s50, strict=True)},
+            {k: float(v) for k, v in zip(STAGES, s99, strict=True)},
         )
 
 

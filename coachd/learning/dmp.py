@@ -208,7 +208,7 @@ class DMPStepper(PrimitiveStepper):
         self._out[:] = self._x
         self._vel[:] = self._v
         self._vel /= d.duration
-        if self.index < d.n_samples - 1:
+        if self.index < d.n_samples:
             np.matmul(weights, d.features[self.index], out=self._f)
             if d.goal_scaling:
                 self._f *= d.goal - d.start

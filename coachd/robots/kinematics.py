@@ -46,6 +46,9 @@ class Kinematics:
         self.upper = np.array(model.upperPositionLimit, dtype=float)
         self._x = np.zeros(len(task_axes))
         self._jac = np.zeros((len(task_axes), model.nv))
+        self._e = np.zeros(len(task_axes))
+        self._dq = np.zeros(model.nv)
+        self._a = np.zeros((len(task_axes), len(task_axes)))
 
     @property
     def n_joints(self) -> int:
@@ -79,6 +82,45 @@ class Kinematics:
         )
         self._jac[:] = full[self._axes, :]
         return self._jac
+
+    def ik_step_into(
+        self,
+        target: FloatArray,
+        q: FloatArray,
+        iterations: int,
+        damping: float = 1e-2,
+        tol: float = 1e-6,
+    ) -> float:
+        """Real-time IK: refine ``q`` in place toward ``target``; returns the task error.
+
+        For the control cycle: no validation, no allocation beyond pinocchio's
+        own, at most ``iterations`` DLS steps (seeded with last cycle's
+        solution, one or two suffice). Inputs must be finite float64 arrays of
+        the right size — the executor guarantees it.
+        """
+        model, data, fid, axes = self.model, self.data, self.frame_id, self._axes
+        e, dq, a = self._e, self._dq, self._a
+        lam2 = damping * damping
+        err = 0.0
+        for it in range(iterations + 1):
+            pin.computeJointJacobians(model, data, q)
+            pin.updateFramePlacement(model, data, fid)
+            np.subtract(target, data.oMf[fid].translation[axes], out=e)
+            err = float(np.sqrt(e @ e))
+            if err < tol or it == iterations:
+                break
+            jac = pin.getFrameJacobian(model, data, fid, pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            j = jac[axes]
+            np.matmul(j, j.T, out=a)
+            a.flat[:: a.shape[0] + 1] += lam2
+            np.matmul(j.T, _solve_small(a, e), out=dq)
+            biggest = float(np.abs(dq).max())
+            if biggest > 0.2:
+                dq *= 0.2 / biggest
+            q += dq
+            np.minimum(q, self.upper, out=q)
+            np.maximum(q, self.lower, out=q)
+        return err
 
     def within_limits(self, q: ArrayLike) -> bool:
         q = self._q(q)
@@ -125,3 +167,28 @@ class Kinematics:
                 dq *= max_step / biggest
             q = np.clip(q + dq, self.lower, self.upper)
         return IKResult(q, err, err < tol, it)
+
+
+def _solve_small(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Solve a ≤ 3×3 symmetric positive-definite system with plain floats (Cramer's rule).
+
+    numpy's LAPACK call costs ~10 µs of overhead for a 3×3 system; this ~2 µs.
+    """
+    n = b.shape[0]
+    if n == 3:
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a.tolist()
+        b0, b1, b2 = b.tolist()
+        c00 = a11 * a22 - a12 * a21
+        c01 = a12 * a20 - a10 * a22
+        c02 = a10 * a21 - a11 * a20
+        det = a00 * c00 + a01 * c01 + a02 * c02
+        x0 = (b0 * c00 + a01 * (a12 * b2 - b1 * a22) + a02 * (b1 * a21 - a11 * b2)) / det
+        x1 = (a00 * (b1 * a22 - a12 * b2) + b0 * c01 + a02 * (a10 * b2 - b1 * a20)) / det
+        x2 = (a00 * (a11 * b2 - b1 * a21) + a01 * (b1 * a20 - a10 * b2) + b0 * c02) / det
+        return np.array((x0, x1, x2))
+    if n == 2:
+        (a00, a01), (a10, a11) = a.tolist()
+        b0, b1 = b.tolist()
+        det = a00 * a11 - a01 * a10
+        return np.array(((b0 * a11 - a01 * b1) / det, (a00 * b1 - a10 * b0) / det))
+    return np.linalg.solve(a, b)

@@ -11,6 +11,7 @@ decelerates to standstill and only an operator re-arm clears it.
 
 from __future__ import annotations
 
+import math
 from enum import IntEnum
 
 import numpy as np
@@ -31,7 +32,6 @@ class Verdict(IntEnum):
 
 class SafetyGate:
     def __init__(self, limits: SafetyLimits, kinematics: Kinematics, dt: float):
-        self.limits = limits
         self.kin = kinematics
         self.dt = dt
         self.events: list[SafetyEvent] = []  # appended only when something happens
@@ -41,6 +41,24 @@ class SafetyGate:
         self._speed = np.zeros(limits.n_joints)
         self._last_target_t = 0.0
         self._fid = kinematics.frame_id
+        self.limits = limits
+
+    @property
+    def limits(self) -> SafetyLimits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: SafetyLimits) -> None:
+        """Set the limits and pre-scale the bounds the cycle compares against."""
+        n = limits.n_joints
+        self._limits = limits
+        self._clamped = np.zeros(n)
+        self._flag = np.zeros(n, dtype=bool)
+        self._flag2 = np.zeros(n, dtype=bool)
+        self._q_lo = limits.q_min - limits.window_margin
+        self._q_hi = limits.q_max + limits.window_margin
+        self._step_max = limits.v_max * limits.velocity_margin * self.dt  # rad per cycle
+        self._box = (tuple(limits.workspace_min.tolist()), tuple(limits.workspace_max.tolist()))
 
     def reset(self, q: FloatArray, t: float) -> None:
         self._prev_q[:] = q
@@ -67,14 +85,22 @@ class SafetyGate:
     def check(
         self, t: float, command: FloatArray, measured: FloatArray, *, executing: bool
     ) -> Verdict:
-        """Check (and possibly clamp, in place) ``command``; returns the verdict."""
+        """Check (and possibly clamp, in place) ``command``; returns the verdict.
+
+        Written for the cycle: preallocated buffers, bounds pre-scaled at
+        construction, a handful of numpy calls (each costs ~1 µs here).
+        """
         lim = self.limits
-        if not (np.isfinite(command).all() and np.isfinite(measured).all()):
+        if not math.isfinite(float(command.sum()) + float(measured.sum())):
             return self._fault(t, SafetyRule.NOT_FINITE, "NaN or Inf in command or measurement")
         verdict = Verdict.PASS
-        if (command < lim.q_min).any() or (command > lim.q_max).any():
-            j = int(np.argmax(np.maximum(lim.q_min - command, command - lim.q_max)))
-            np.clip(command, lim.q_min, lim.q_max, out=command)
+        clamped = self._clamped
+        np.minimum(command, lim.q_max, out=clamped)
+        np.maximum(clamped, lim.q_min, out=clamped)
+        np.not_equal(clamped, command, out=self._flag)
+        if self._flag.any():
+            j = int(np.argmax(self._flag))
+            command[:] = clamped
             self.events.append(
                 SafetyEvent(
                     t,
@@ -84,30 +110,39 @@ class SafetyGate:
                 )
             )
             verdict = Verdict.CLAMPED
-        m = lim.window_margin
-        if (measured < lim.q_min - m).any() or (measured > lim.q_max + m).any():
-            return self._fault(t, SafetyRule.JOINT_WINDOW, "measured joint outside its window")
+        np.less(measured, self._q_lo, out=self._flag)
+        np.greater(measured, self._q_hi, out=self._flag2)
+        np.logical_or(self._flag, self._flag2, out=self._flag)
+        if self._flag.any():
+            j = int(np.argmax(self._flag))
+            return self._fault(
+                t,
+                SafetyRule.JOINT_WINDOW,
+                f"measured joint {j} at {measured[j]:.4f} rad is outside its window",
+            )
         if self._have_prev:
             np.subtract(measured, self._prev_q, out=self._speed)
             np.abs(self._speed, out=self._speed)
-            self._speed /= self.dt
-            if (self._speed > lim.v_max * lim.velocity_margin).any():
-                j = int(np.argmax(self._speed / lim.v_max))
+            np.greater(self._speed, self._step_max, out=self._flag)
+            if self._flag.any():
+                j = int(np.argmax(self._speed / self._step_max))
                 self._prev_q[:] = measured
                 return self._fault(
                     t,
                     SafetyRule.VELOCITY,
-                    f"joint {j} moved at {self._speed[j]:.3f} rad/s (limit {lim.v_max[j]:.3f})",
+                    f"joint {j} moved at {self._speed[j] / self.dt:.3f} rad/s "
+                    f"(limit {lim.v_max[j]:.3f})",
                 )
         self._prev_q[:] = measured
         self._have_prev = True
         pin.framesForwardKinematics(self.kin.model, self.kin.data, command)
-        p = self.kin.data.oMf[self._fid].translation
-        if (p < lim.workspace_min).any() or (p > lim.workspace_max).any():
+        x, y, z = self.kin.data.oMf[self._fid].translation.tolist()
+        (x0, y0, z0), (x1, y1, z1) = self._box
+        if not (x0 <= x <= x1 and y0 <= y <= y1 and z0 <= z <= z1):
             return self._fault(
                 t,
                 SafetyRule.WORKSPACE,
-                f"tool at {np.round(p, 3).tolist()} outside the workspace box",
+                f"tool at {[round(x, 3), round(y, 3), round(z, 3)]} outside the workspace box",
             )
         if executing and t - self._last_target_t > lim.stale_timeout:
             return self._fault(

@@ -1,0 +1,132 @@
+"""Control-loop timing of the sim daemon (issue: daemon core).
+
+    uv run python bench/loop_timing.py              # 60 s per condition
+    uv run python bench/loop_timing.py --seconds 5  # a quick look
+
+Each condition runs ``coachd.daemon.main.run_daemon`` in a fresh process
+(the real daemon path: MuJoCo driver, executor, Ruckig, gate, paced loop),
+executing roll-outs back to back. Conditions: the 2-DoF via-point arm at
+500 Hz and the iiwa 14 with a Cartesian primitive (per-cycle IK) at 500 Hz
+and 1 kHz; idle machine, or one CPU-bound process per core beside it;
+SCHED_FIFO (priority 80, mlockall) or normal scheduling. Writes
+``bench/results/loop/results.json`` and ``table.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+OUT = Path(__file__).resolve().parent / "results" / "loop"
+
+CONDITIONS = [
+    # (profile, rate, load, fifo)
+    ("sim", 500, False, True),
+    ("sim", 500, True, True),
+    ("sim-iiwa", 500, False, True),
+    ("sim-iiwa", 500, True, True),
+    ("sim-iiwa", 1000, False, True),
+    ("sim-iiwa", 1000, True, True),
+    ("sim-iiwa", 1000, False, False),
+    ("sim-iiwa", 1000, True, False),
+]
+
+HOG = "import time\nend = time.time() + {s}\nwhile time.time() < end:\n    pass\n"
+
+
+def run_condition(profile: str, rate: int, load: bool, fifo: bool, seconds: float) -> dict:
+    hogs = []
+    if load:
+        hogs = [
+            subprocess.Popen([sys.executable, "-c", HOG.format(s=seconds + 10)])
+            for _ in range(os.cpu_count() or 1)
+        ]
+        time.sleep(0.5)
+    cmd = [
+        sys.executable,
+        "-m",
+        "coachd.cli",
+        "daemon",
+        "--profile",
+        profile,
+        "--rate",
+        str(rate),
+        "--duration",
+        str(seconds),
+    ]
+    if fifo:
+        cmd += ["--realtime-priority", "80", "--lock-memory"]
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+    text = proc.stdout
+    result = json.loads(text[text.index("{") :])
+    result.update(load=load, fifo_requested=fifo)
+    return result
+
+
+def table(rows: list[dict]) -> str:
+    head = (
+        "| profile | rate | load | sched | cycles | lateness p50 / p99 / p99.9 / max (µs) "
+        "| late | missed | work p50 / p99 (µs) | work w/o driver write p99 (µs) "
+        "| executor / Ruckig / gate / write p99 (µs) |"
+    )
+    lines = [head, "|" + " --- |" * 11]
+    for r in rows:
+        t = r["timing"]
+        s99 = t["stage_p99_us"]
+        sched = "FIFO" if any("SCHED_FIFO priority" in n for n in r["realtime"]) else "normal"
+        no_write = t["work_p99_us"] - s99["write"]
+        lines.append(
+            f"| {r['profile']} | {r['rate_hz']:.0f} Hz | {'2 hogs' if r['load'] else 'idle'} "
+            f"| {sched} | {t['cycles']} | {t['lateness_p50_us']:.1f} / {t['lateness_p99_us']:.1f}"
+            f" / {t['lateness_p999_us']:.1f} / {t['lateness_max_us']:.0f} | {t['late_cycles']} "
+            f"| {t['missed_deadlines']} | {t['work_p50_us']:.0f} / {t['work_p99_us']:.0f} "
+            f"| ≈{no_write:.0f} | {s99['executor']:.0f} / {s99['filter']:.0f} / "
+            f"{s99['gate']:.0f} / {s99['write']:.0f} |"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    from tqdm import tqdm
+
+    rows = []
+    for profile, rate, load, fifo in tqdm(CONDITIONS, desc="loop timing", unit="condition"):
+        rows.append(run_condition(profile, rate, load, fifo, args.seconds))
+    md = table(rows)
+    args.out.mkdir(parents=True, exist_ok=True)
+    doc = {
+        "benchmark": "loop_timing",
+        "seconds_per_condition": args.seconds,
+        "machine": {"cpus": os.cpu_count()},
+        "conditions": rows,
+    }
+    (args.out / "results.json").write_text(json.dumps(doc, indent=1))
+    header = (
+        f"Loop timing: {args.seconds:.0f} s per condition, roll-outs back to back; "
+        "'late' = more than 100 µs late, 'missed' = a whole period late. Stage costs "
+        "are p99 of each stage alone ('write' includes the MuJoCo step); 'work w/o "
+        "driver write' is work p99 minus write p99, an estimate.\n\n"
+    )
+    (args.out / "table.md").write_text(header + md + "\n")
+    print(header + md)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

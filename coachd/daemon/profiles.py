@@ -1,0 +1,71 @@
+"""Built-in simulation set-ups until the YAML profiles exist (operations issue).
+
+* ``sim`` — the paper's 2-DoF via-point arm in MuJoCo, joint-space DMP, 500 Hz;
+* ``sim-iiwa`` — the KUKA LBR iiwa 14, Cartesian DMP through per-cycle IK, 1 kHz;
+* ``sim-ur5`` — the UR5, joint-space DMP, 500 Hz (e-Series RTDE rate).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from coachd.daemon.core import LoopConfig
+from coachd.daemon.setup import MotionLimits, SimSetup
+from coachd.errors import ParameterError
+from coachd.learning.dmp import DMP
+from coachd.learning.tasks.viapoint import ViaPointTask
+from coachd.learning.trajectory import Demonstration, min_jerk
+from coachd.robots.models import iiwa14, planar_arm, ur5
+
+IIWA_HOME = (0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0)
+UR5_HOME = (0.0, -1.2, 1.5, -1.8, -1.57, 0.0)
+
+
+def _reach(
+    start: np.ndarray,
+    offset: tuple[float, ...],
+    duration: float,
+    period: float,
+    dims: tuple[str, ...],
+) -> DMP:
+    goal = start + np.asarray(offset)
+    dmp = DMP(start, goal, duration=duration, dt=period, dims=dims)
+    return dmp.fit(Demonstration(dmp.times, min_jerk(start, goal, dmp.times)), keep_endpoints=True)
+
+
+def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> SimSetup:
+    if name == "sim":
+        period = 1.0 / (rate or 500.0)
+        task = ViaPointTask(n_dofs=2, dt=period)
+        limits = MotionLimits(10.0, 200.0, 10_000.0, (-1.5, -1.5, -0.5), (1.5, 1.5, 0.5))
+        return SimSetup(
+            planar_arm(2), task.initial_primitive(), "joint", limits, LoopConfig(period, pace=pace)
+        )
+    if name == "sim-iiwa":
+        period = 1.0 / (rate or 1000.0)
+        robot = iiwa14()
+        kin = robot.kinematics()
+        x0 = kin.fk(np.array(IIWA_HOME)).copy()
+        dmp = _reach(x0, (0.1, 0.15, -0.1), 1.0, period, ("x", "y", "z"))
+        v = tuple(np.asarray(kin.model.velocityLimit).tolist())
+        limits = MotionLimits(v, 10.0, 200.0, (-1.0, -1.0, 0.05), (1.0, 1.0, 1.4))
+        return SimSetup(
+            robot, dmp, "cartesian", limits, LoopConfig(period, pace=pace), initial_q=IIWA_HOME
+        )
+    if name == "sim-ur5":
+        period = 1.0 / (rate or 500.0)
+        q0 = np.array(UR5_HOME)
+        dmp = _reach(
+            q0, (0.4, -0.3, 0.3, 0.2, 0.3, 0.5), 1.5, period, tuple(f"q{i}" for i in range(6))
+        )
+        limits = MotionLimits(3.0, 15.0, 500.0, (-1.0, -1.0, -0.1), (1.0, 1.0, 1.2))
+        return SimSetup(
+            ur5(), dmp, "joint", limits, LoopConfig(period, pace=pace), initial_q=UR5_HOME
+        )
+    raise ParameterError(f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5")
+
+
+def with_loop(setup: SimSetup, **changes: object) -> SimSetup:
+    return replace(setup, loop=replace(setup.loop, **changes))
