@@ -77,21 +77,24 @@ def table(rows: list[dict]) -> str:
     head = (
         "| profile | rate | load | sched | cycles | lateness p50 / p99 / p99.9 / max (µs) "
         "| late | missed | work p50 / p99 (µs) | work w/o driver write p99 (µs) "
-        "| executor / Ruckig / gate / write p99 (µs) |"
+        "| executor · Ruckig · gate · write, p50 / p99 (µs) | end |"
     )
-    lines = [head, "|" + " --- |" * 11]
+    lines = [head, "|" + " --- |" * 12]
     for r in rows:
         t = r["timing"]
-        s99 = t["stage_p99_us"]
+        s50, s99 = t["stage_p50_us"], t["stage_p99_us"]
+        stages = " · ".join(
+            f"{s50[k]:.0f}/{s99[k]:.0f}" for k in ("executor", "filter", "gate", "write")
+        )
         sched = "FIFO" if any("SCHED_FIFO priority" in n for n in r["realtime"]) else "normal"
         no_write = t["work_p99_us"] - s99["write"]
+        end = "ran to time" if r["fault"] is None else f"FAULT: {r['fault']}"
         lines.append(
             f"| {r['profile']} | {r['rate_hz']:.0f} Hz | {'2 hogs' if r['load'] else 'idle'} "
             f"| {sched} | {t['cycles']} | {t['lateness_p50_us']:.1f} / {t['lateness_p99_us']:.1f}"
             f" / {t['lateness_p999_us']:.1f} / {t['lateness_max_us']:.0f} | {t['late_cycles']} "
             f"| {t['missed_deadlines']} | {t['work_p50_us']:.0f} / {t['work_p99_us']:.0f} "
-            f"| ≈{no_write:.0f} | {s99['executor']:.0f} / {s99['filter']:.0f} / "
-            f"{s99['gate']:.0f} / {s99['write']:.0f} |"
+            f"| ≈{no_write:.0f} | {stages} | {end} |"
         )
     return "\n".join(lines)
 
@@ -102,29 +105,35 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument(
+        "--render", action="store_true", help="re-render table.md from the results.json there"
+    )
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
-    rows = []
-    for profile, rate, load, fifo in tqdm(CONDITIONS, desc="loop timing", unit="condition"):
-        rows.append(run_condition(profile, rate, load, fifo, args.seconds))
-    md = table(rows)
-    args.out.mkdir(parents=True, exist_ok=True)
-    doc = {
-        "benchmark": "loop_timing",
-        "seconds_per_condition": args.seconds,
-        "machine": {"cpus": os.cpu_count()},
-        "conditions": rows,
-    }
-    (args.out / "results.json").write_text(json.dumps(doc, indent=1))
+    if args.render:
+        doc = json.loads((args.out / "results.json").read_text())
+        rows, args.seconds = doc["conditions"], doc["seconds_per_condition"]
+    else:
+        rows = []
+        for profile, rate, load, fifo in tqdm(CONDITIONS, desc="loop timing", unit="condition"):
+            rows.append(run_condition(profile, rate, load, fifo, args.seconds))
+        doc = {
+            "benchmark": "loop_timing",
+            "seconds_per_condition": args.seconds,
+            "machine": {"cpus": os.cpu_count()},
+            "conditions": rows,
+        }
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "results.json").write_text(json.dumps(doc, indent=1))
     header = (
-        f"Loop timing: {args.seconds:.0f} s per condition, roll-outs back to back; "
-        "'late' = more than 100 µs late, 'missed' = a whole period late. Stage costs "
-        "are p99 of each stage alone ('write' includes the MuJoCo step); 'work w/o "
-        "driver write' is work p99 minus write p99, an estimate.\n\n"
+        f"Loop timing: {args.seconds:.0f} s per condition, roll-outs back to back; 'late' = "
+        "more than 100 µs late, 'missed' = a whole period late. Stage costs are of each stage "
+        "alone ('write' includes the MuJoCo step); 'work w/o driver write' is work p99 minus "
+        "write p99, an estimate.\n\n"
     )
-    (args.out / "table.md").write_text(header + md + "\n")
-    print(header + md)
+    (args.out / "table.md").write_text(header + table(rows) + "\n")
+    print(header + table(rows))
     return 0
 
 
