@@ -82,9 +82,7 @@ def _stop_to_standstill(core: DaemonCore) -> None:
         core.stop()
     core.run(
         round(5.0 / core.config.period),
-        until=lambda: (
-            core.phase in (Phase.ARMED, Phase.FAULT, Phase.DISARMED) and core.settled
-        ),
+        until=lambda: core.phase in (Phase.ARMED, Phase.FAULT, Phase.DISARMED) and core.settled,
     )
     if core.phase is Phase.ARMED:
         core.disarm()
