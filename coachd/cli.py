@@ -76,7 +76,7 @@ def build_parser() -> argparse.ArgumentParser:
     daemon.set_defaults(func=_daemon)
 
     bench = sub.add_parser("bench", help="run a benchmark of bench/ (e.g. viapoint --quick)")
-    bench.add_argument("name", help="benchmark name: viapoint")
+    bench.add_argument("name", help="benchmark name: viapoint, letters, loop_timing")
     bench.add_argument("bench_args", nargs=argparse.REMAINDER, help="passed to the benchmark")
     bench.set_defaults(func=_bench)
     return parser

@@ -18,7 +18,9 @@ from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig, JointSpac
 from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, RolloutPlan
 from coachd.learning.policy_search import PI2, PIBB, NoiseSchedule, PolicyUpdater
 from coachd.learning.primitive import LinearPrimitive
+from coachd.learning.promp import ProMP
 from coachd.learning.rollout import execute_rollout
+from coachd.learning.tasks.letters import DrawingArm, LetterTask
 from coachd.learning.tasks.viapoint import ViaPointTask
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig, ViaPointTeacher
 
@@ -160,3 +162,49 @@ def run_viapoint(
         np.array(guided, dtype=bool),
         time.perf_counter() - t0,
     )
+
+
+@dataclass(frozen=True)
+class CoachRun:
+    """Errors of the corrected policy after each episode (index 0: before any)."""
+
+    errors: FloatArray
+    presses: FloatArray  # key presses per episode
+    weights: list[FloatArray]  # policy weights after each episode (index 0: initial)
+    paths: list[FloatArray]  # executed pen paths, same indexing
+    worst_ik_residual: float
+
+
+def coach_letter(
+    task: LetterTask,
+    policy: ProMP,
+    teacher: SimulatedTeacher,
+    arm: DrawingArm,
+    *,
+    n_episodes: int,
+    config: CoachConfig | None = None,
+) -> CoachRun:
+    """COACH alone on a letter policy (paper §6.1): n episodes of corrections.
+
+    The teacher watches the pen target (the 3-DoF arm and the UR5 reach every
+    point of the letters exactly; the worst IK residual is reported), and
+    each episode's error is measured on the executed path of the corrected
+    policy.
+    """
+    config = config or CoachConfig(error_magnitude=0.05)
+    coach = Coach(2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config)
+    w = policy.weights
+    path, worst = arm.execute(policy.rollout(w).x)
+    errors, presses, weights, paths = [task.error(path)], [], [w.copy()], [path]
+    for episode in range(n_episodes):
+        plan = RolloutPlan(episode, RolloutMode.COACH, w)
+        result = execute_rollout(policy, task, plan, teacher=teacher, coach=coach,
+                                 episode=episode)
+        w = result.final_weights
+        path, residual = arm.execute(policy.rollout(w).x)
+        worst = max(worst, residual)
+        errors.append(task.error(path))
+        presses.append(result.presses)
+        weights.append(w.copy())
+        paths.append(path)
+    return CoachRun(np.array(errors), np.array(presses, dtype=float), weights, paths, worst)
