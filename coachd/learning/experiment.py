@@ -198,8 +198,7 @@ def coach_letter(
     errors, presses, weights, paths = [task.error(path)], [], [w.copy()], [path]
     for episode in range(n_episodes):
         plan = RolloutPlan(episode, RolloutMode.COACH, w)
-        result = execute_rollout(policy, task, plan, teacher=teacher, coach=coach,
-                                 episode=episode)
+        result = execute_rollout(policy, task, plan, teacher=teacher, coach=coach, episode=episode)
         w = result.final_weights
         path, residual = arm.execute(policy.rollout(w).x)
         worst = max(worst, residual)

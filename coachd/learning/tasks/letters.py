@@ -98,7 +98,9 @@ class DemoNoise:
 
 
 def synthetic_demonstration(
-    reference: FloatArray, rng: np.random.Generator, duration: float,
+    reference: FloatArray,
+    rng: np.random.Generator,
+    duration: float,
     noise: DemoNoise | None = None,
 ) -> Demonstration:
     """One human-like demonstration of the reference, as a camera would record it."""
