@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     daemon = sub.add_parser("daemon", help="run the control daemon (MuJoCo sim profiles)")
-    daemon.add_argument("--profile", default="sim", help="sim, sim-iiwa or sim-ur5")
+    daemon.add_argument("--profile", default="sim", help="sim, sim-iiwa, sim-ur5, iiwa-fri")
     daemon.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")
     daemon.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     daemon.add_argument("--rate", type=float, default=None, help="loop rate in Hz")
@@ -74,6 +74,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     daemon.add_argument("--lock-memory", action="store_true", help="mlockall (when permitted)")
     daemon.set_defaults(func=_daemon)
+
+    emulate = sub.add_parser("emulate", help="robot-side protocol emulators")
+    emulators = emulate.add_subparsers(dest="emulator", required=True)
+    from coachd.tools import fri_emulator
+
+    fri_emulator.add_parser(emulators)
 
     bench = sub.add_parser("bench", help="run a benchmark of bench/ (e.g. viapoint --quick)")
     bench.add_argument("name", help="benchmark name: viapoint, letters, loop_timing")

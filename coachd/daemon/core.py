@@ -34,7 +34,7 @@ from coachd.daemon.motion_filter import MotionFilter, MotionFilterError
 from coachd.daemon.realtime import enable_realtime, restore_normal_scheduling
 from coachd.daemon.record import RolloutRecord
 from coachd.daemon.timing import CycleStats, Pacer, TimingSummary
-from coachd.drivers.base import Clocking, Driver, JointState, Lifecycle
+from coachd.drivers.base import Clocking, Driver, JointState, Lifecycle, LifecycleError
 from coachd.errors import CoachdError
 from coachd.safety.gate import SafetyGate, Verdict
 from coachd.safety.limits import SafetyEvent, SafetyRule
@@ -109,6 +109,7 @@ class DaemonCore:
         self._stopping = False
         self._abort = False
         self._started = False
+        self.refusal: str | None = None  # why the last request was refused
         self._stamps = np.zeros(5, dtype=np.int64)  # end of read, executor, filter, gate, write
         self.time = 0.0
 
@@ -313,7 +314,13 @@ class DaemonCore:
         phase = self.phase
         drv = self.driver
         if req == "arm" and phase is Phase.DISARMED:
-            drv.activate()
+            try:
+                drv.activate()
+            except LifecycleError as exc:  # e.g. the robot is not ready to be commanded
+                self.refusal = str(exc)
+                log.warning("arm refused: %s", exc)
+                return
+            self.refusal = None
             self.filter.reset(self.state.q, self.state.qd)
             self._hold[:] = self.state.q
             self.gate.reset(self.state.q, self.time)

@@ -55,6 +55,8 @@ def run_daemon(
                 cycles_left -= 1
             if core.phase is Phase.ARMED and core.settled:
                 core.start_rollout()
+            elif core.phase is Phase.DISARMED and core.settled and core.stats.cycles % 100 == 0:
+                core.arm()  # a robot-side session may only now allow commanding
             if core.phase is Phase.FAULT:
                 break
             core.cycle()

@@ -2,7 +2,9 @@
 
 * ``sim`` — the paper's 2-DoF via-point arm in MuJoCo, joint-space DMP, 500 Hz;
 * ``sim-iiwa`` — the KUKA LBR iiwa 14, Cartesian DMP through per-cycle IK, 1 kHz;
-* ``sim-ur5`` — the UR5, joint-space DMP, 500 Hz (e-Series RTDE rate).
+* ``sim-ur5`` — the UR5, joint-space DMP, 500 Hz (e-Series RTDE rate);
+* ``iiwa-fri`` — ``sim-iiwa`` on a real KUKA LBR (or ``coachd emulate fri``) over FRI,
+  robot-clocked at the robot's 5 ms send period.
 """
 
 from __future__ import annotations
@@ -64,7 +66,16 @@ def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> S
         return SimSetup(
             ur5(), dmp, "joint", limits, LoopConfig(period, pace=pace), initial_q=UR5_HOME
         )
-    raise ParameterError(f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5")
+    if name == "iiwa-fri":
+        # the real robot's profile: only the driver differs from sim-iiwa (FRI at 5 ms)
+        period = 1.0 / (rate or 200.0)
+        base = sim_profile("sim-iiwa", rate=1.0 / period, pace=pace)
+        return replace(
+            base,
+            driver="kuka_fri",
+            driver_params={"bind": "0.0.0.0", "port": 30200, "version": "1.x"},
+        )
+    raise ParameterError(f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5, iiwa-fri")
 
 
 def with_loop(setup: SimSetup, **changes: object) -> SimSetup:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -15,6 +15,7 @@ from coachd.daemon.motion_filter import MotionFilter
 from coachd.daemon.record import RolloutRecord
 from coachd.drivers.base import Driver
 from coachd.drivers.mujoco_sim import MujocoDriver, MujocoParams
+from coachd.drivers.registry import open_driver
 from coachd.learning.primitive import LinearPrimitive
 from coachd.robots.models import RobotModel
 from coachd.safety.gate import SafetyGate
@@ -47,6 +48,8 @@ class SimSetup:
     loop: LoopConfig
     mujoco: MujocoParams = field(default_factory=MujocoParams)
     initial_q: tuple[float, ...] | None = None
+    driver: str = "mujoco"
+    driver_params: dict[str, Any] = field(default_factory=dict)
 
 
 def build_core(
@@ -58,8 +61,12 @@ def build_core(
     kin = setup.robot.kinematics()
     n = kin.n_joints
     v, a, j = setup.limits.per_joint(n)
-    if driver is None:
+    if driver is None and setup.driver == "mujoco":
         driver = MujocoDriver(setup.robot, setup.loop.period, setup.mujoco, setup.initial_q)
+    elif driver is None:
+        driver = open_driver(
+            setup.driver, n_joints=n, period=setup.loop.period, **setup.driver_params
+        )
     seed = ik_seed if ik_seed is not None else setup.initial_q
     executor = Executor(setup.primitive, kin, setup.space, ik_seed=seed)
     limits = SafetyLimits.for_robot(

@@ -12,6 +12,7 @@ from coachd.errors import ParameterError
 # driver's dependencies can still run the others.
 DRIVERS: dict[str, str] = {
     "mujoco": "coachd.drivers.mujoco_sim:MujocoDriver",
+    "kuka_fri": "coachd.drivers.kuka_fri.driver:FriDriver",
 }
 
 

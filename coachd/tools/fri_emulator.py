@@ -1,0 +1,405 @@
+"""The robot side of FRI over real UDP: ``coachd emulate fri``.
+
+It behaves like the KUKA controller as seen from a client: it sends a
+monitoring message every ``send_period`` ms (it is the clock), walks a
+scripted session (IDLE → MONITORING_WAIT → MONITORING_READY →
+COMMANDING_WAIT → COMMANDING_ACTIVE → … → IDLE), keeps the IPO path (the
+robot-side position, held) apart from the client's command, lets the
+measured joints follow the command with a first-order lag, grades the
+connection quality from reply latency and misses (and ends commanding below
+GOOD), and injects faults on a schedule: drop, delay, duplicate, reorder,
+corrupt, poor quality, safety stop, T1/AUT switch, session end.
+At the end it prints a JSON report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import socket
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from coachd.drivers.kuka_fri.messages import (
+    ClientCommandMode,
+    ControlMode,
+    DriveState,
+    FriDecodeError,
+    FriVersion,
+    Monitoring,
+    OperationMode,
+    OverlayType,
+    Quality,
+    SafetyState,
+    SessionState,
+    decode_command,
+    encode_monitoring,
+)
+
+FAULT_KINDS = (
+    "drop",
+    "delay",
+    "duplicate",
+    "reorder",
+    "corrupt",
+    "poor",
+    "safety_stop",
+    "t1",
+    "end",
+)
+
+
+@dataclass(frozen=True)
+class FaultSpec:
+    """``kind`` from ``at`` seconds for ``duration`` seconds (0 = one message / one event)."""
+
+    kind: str
+    at: float
+    duration: float = 0.0
+
+    @classmethod
+    def parse(cls, text: str) -> FaultSpec:
+        """``kind@t`` or ``kind@t+duration``, e.g. ``drop@2.0+0.05``."""
+        try:
+            kind, rest = text.split("@")
+            at, _, dur = rest.partition("+")
+            spec = cls(kind, float(at), float(dur) if dur else 0.0)
+        except ValueError:
+            raise SystemExit(f"bad --fault {text!r}: use kind@t[+duration]") from None
+        if kind not in FAULT_KINDS:
+            raise SystemExit(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
+        return spec
+
+    def active(self, t: float, period: float) -> bool:
+        return self.at <= t < self.at + max(self.duration, period * 0.999)
+
+
+@dataclass
+class EmulatorConfig:
+    client: tuple[str, int] = ("127.0.0.1", 30200)
+    bind: tuple[str, int] = ("127.0.0.1", 0)
+    send_period_ms: int = 5
+    receive_multiplier: int = 1
+    version: FriVersion = FriVersion.V1
+    n_joints: int = 7
+    initial_q: tuple[float, ...] = (0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0)
+    tau: float = 0.005  # first-order lag of the measured joints, s
+    # (state, seconds); COMMANDING_ACTIVE's duration is ``active`` seconds
+    idle: float = 0.2
+    monitoring: float = 0.3
+    commanding_wait: float = 0.1
+    active: float = 2.0
+    faults: list[FaultSpec] = field(default_factory=list)
+
+
+@dataclass
+class Report:
+    sent: int = 0
+    expected_replies: int = 0
+    replies: int = 0
+    missed_replies: int = 0
+    bad_replies: int = 0
+    wrong_reflection: int = 0
+    latencies_us: list[float] = field(default_factory=list)
+    states: list[tuple[float, str]] = field(default_factory=list)
+    final_q: list[float] = field(default_factory=list)
+    commanded_samples: list[tuple[float, list[float]]] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        lat = np.array(self.latencies_us) if self.latencies_us else np.array([np.nan])
+        return {
+            "sent": self.sent,
+            "expected_replies": self.expected_replies,
+            "replies": self.replies,
+            "missed_replies": self.missed_replies,
+            "bad_replies": self.bad_replies,
+            "wrong_reflection": self.wrong_reflection,
+            "latency_us": {
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+                "max": float(np.max(lat)),
+            },
+            "states": self.states,
+            "final_q": self.final_q,
+        }
+
+
+class FriRobotEmulator:
+    def __init__(self, config: EmulatorConfig):
+        self.cfg = config
+        self.period = config.send_period_ms / 1000.0
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(config.bind)
+        self.report = Report()
+        n = config.n_joints
+        self.q = np.array(config.initial_q[:n], dtype=float)
+        self.q_cmd = self.q.copy()
+        self.ipo = self.q.copy()
+        self.state = SessionState.IDLE
+        self.quality = Quality.EXCELLENT
+        self.mode = OperationMode.AUTOMATIC
+        self.safety = SafetyState.NORMAL_OPERATION
+        self.seq = 0
+        self._sent_at: dict[int, float] = {}
+        self._awaiting: deque[tuple[int, float]] = deque()  # (seq, deadline) of expected replies
+        self._recent: deque[tuple[bool, float]] = deque(maxlen=20)  # (missed, latency s)
+        self._held: list[tuple[float, bytes]] = []  # delayed datagrams: (release time, bytes)
+        self._reorder: bytes | None = None
+        self._ended = False
+        self._aborted = False  # commanding ended by quality or safety: not restarted
+
+    # -- the session script ---------------------------------------------------------
+
+    def _scripted_state(self, t: float) -> SessionState:
+        c = self.cfg
+        marks = [
+            (c.idle, SessionState.IDLE),
+            (c.monitoring / 2, SessionState.MONITORING_WAIT),
+            (c.monitoring / 2, SessionState.MONITORING_READY),
+            (c.commanding_wait, SessionState.COMMANDING_WAIT),
+            (c.active, SessionState.COMMANDING_ACTIVE),
+            (c.monitoring, SessionState.MONITORING_READY),
+            (c.idle, SessionState.IDLE),
+        ]
+        acc = 0.0
+        for dur, state in marks:
+            acc += dur
+            if t < acc:
+                return state
+        self._ended = True
+        return SessionState.IDLE
+
+    def script_length(self) -> float:
+        c = self.cfg
+        return 2 * c.idle + 2 * c.monitoring + c.commanding_wait + c.active
+
+    def _transition(self, t: float) -> None:
+        wanted = self._scripted_state(t)
+        if any(f.kind == "end" and f.at <= t for f in self.cfg.faults):
+            wanted = SessionState.IDLE
+        commanding = (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE)
+        if self.state in commanding and (
+            self.quality < Quality.GOOD or self.safety != SafetyState.NORMAL_OPERATION
+        ):
+            wanted = SessionState.MONITORING_READY  # the robot ends commanding
+            self._aborted = True
+        if self._aborted and wanted in commanding:
+            wanted = SessionState.MONITORING_READY  # no restart within this script
+        if (
+            wanted == SessionState.COMMANDING_ACTIVE
+            and self.state == SessionState.COMMANDING_WAIT
+            and self.quality < Quality.GOOD
+        ):
+            wanted = SessionState.COMMANDING_WAIT  # a robot starts commanding only when GOOD
+        if wanted == SessionState.COMMANDING_WAIT and self.state != wanted:
+            self.ipo[:] = self.q  # the robot-side path: hold where we are
+            self.q_cmd[:] = self.ipo
+        if wanted != self.state:
+            self.report.states.append((round(t, 4), wanted.name))
+            self.state = wanted
+
+    # -- quality ---------------------------------------------------------------------
+
+    def _grade(self, t: float) -> None:
+        if any(f.kind == "poor" and f.active(t, self.period) for f in self.cfg.faults):
+            self.quality = Quality.POOR
+            return
+        misses = sum(1 for missed, _ in self._recent if missed)
+        worst = max((lat for missed, lat in self._recent if not missed), default=0.0)
+        if misses == 0 and worst < 0.5 * self.period:
+            self.quality = Quality.EXCELLENT
+        elif misses <= 1 and worst < self.period:
+            self.quality = Quality.GOOD
+        elif misses <= 3:
+            self.quality = Quality.FAIR
+        else:
+            self.quality = Quality.POOR
+
+    # -- one cycle -------------------------------------------------------------------
+
+    def _monitoring(self, t: float) -> Monitoring:
+        commanding = self.state in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE)
+        n = self.cfg.n_joints
+        return Monitoring(
+            sequence=self.seq,
+            reflected=0,
+            session_state=self.state,
+            quality=self.quality,
+            send_period_ms=self.cfg.send_period_ms,
+            receive_multiplier=self.cfg.receive_multiplier,
+            n_joints=n,
+            safety_state=self.safety,
+            operation_mode=self.mode,
+            control_mode=ControlMode.POSITION,
+            drive_states=(DriveState.ACTIVE,) * n,
+            measured_q=self.q.copy(),
+            measured_torque=np.zeros(n),
+            external_torque=np.zeros(n),
+            ipo_q=self.ipo.copy() if commanding else None,
+            client_command_mode=ClientCommandMode.POSITION if commanding else None,
+            overlay_type=OverlayType.JOINT if commanding else None,
+            timestamp=(int(t), int((t % 1.0) * 1e9)),
+        )
+
+    def _emit(self, t: float, data: bytes) -> None:
+        faults = [f for f in self.cfg.faults if f.active(t, self.period)]
+        kinds = {f.kind for f in faults}
+        if "drop" in kinds:
+            return
+        if "corrupt" in kinds:
+            data = bytearray(data)
+            data[len(data) // 2] ^= 0xFF
+            data = bytes(data)
+        if "delay" in kinds:
+            self._held.append((time.monotonic() + 3 * self.period, data))
+            return
+        if "reorder" in kinds and self._reorder is None:
+            self._reorder = data  # sent after the next one
+            return
+        self.sock.sendto(data, self.cfg.client)
+        if "duplicate" in kinds:
+            self.sock.sendto(data, self.cfg.client)
+        if self._reorder is not None:
+            self.sock.sendto(self._reorder, self.cfg.client)
+            self._reorder = None
+
+    def _receive_until(self, deadline: float) -> None:
+        while True:
+            now = time.monotonic()
+            for item in [h for h in self._held if h[0] <= now]:
+                self._held.remove(item)
+                self.sock.sendto(item[1], self.cfg.client)
+            remaining = deadline - now
+            if remaining <= 0:
+                return
+            self.sock.settimeout(min(remaining, self.period / 4) if self._held else remaining)
+            try:
+                data, _ = self.sock.recvfrom(2048)
+            except TimeoutError:
+                continue
+            received = time.monotonic()
+            try:
+                cmd = decode_command(data, self.cfg.version)
+            except FriDecodeError:
+                self.report.bad_replies += 1
+                continue
+            sent = self._sent_at.pop(cmd.reflected, None)
+            if sent is None:
+                self.report.wrong_reflection += 1
+                continue
+            self.report.replies += 1
+            latency = received - sent
+            self.report.latencies_us.append(latency * 1e6)
+            for k, (seq, _) in enumerate(self._awaiting):
+                if seq == cmd.reflected:
+                    del self._awaiting[k]
+                    break
+            self._recent.append((False, latency))
+            if (
+                self.state == SessionState.COMMANDING_ACTIVE
+                and cmd.joint_position is not None
+                and cmd.joint_position.size == self.cfg.n_joints
+            ):
+                self.q_cmd[:] = cmd.joint_position
+
+    def _expire(self, now: float) -> None:
+        while self._awaiting and self._awaiting[0][1] < now:
+            seq, _ = self._awaiting.popleft()
+            self._sent_at.pop(seq, None)
+            self.report.missed_replies += 1
+            self._recent.append((True, 0.0))
+
+    def run(self, extra: float = 0.0) -> Report:
+        start = time.monotonic()
+        next_tick = start
+        alpha = 1.0 - math.exp(-self.period / self.cfg.tau)
+        total = self.script_length() + extra
+        i = 0
+        while True:
+            t = next_tick - start
+            if t > total or (self._ended and t > total):
+                break
+            for f in self.cfg.faults:
+                if f.kind == "safety_stop" and f.active(t, self.period):
+                    self.safety = SafetyState.SAFETY_STOP_LEVEL_1
+                if f.kind == "t1" and f.at <= t:
+                    self.mode = OperationMode.T1
+            self._grade(t)
+            self._transition(t)
+            target = self.q_cmd if self.state == SessionState.COMMANDING_ACTIVE else self.ipo
+            if self.state not in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
+                target = self.q
+            self.q += alpha * (target - self.q)
+            data = encode_monitoring(self._monitoring(t), self.cfg.version)
+            now = time.monotonic()
+            self._sent_at[self.seq] = now
+            if self.state != SessionState.IDLE and i % self.cfg.receive_multiplier == 0:
+                self._awaiting.append((self.seq, now + self.period))
+                self.report.expected_replies += 1
+            else:
+                self._sent_at.pop(self.seq, None)
+            self._emit(t, data)
+            self.report.sent += 1
+            if self.state == SessionState.COMMANDING_ACTIVE:
+                self.report.commanded_samples.append((round(t, 5), self.q_cmd.tolist()))
+            self.seq = (self.seq + 1) & 0xFFFFFFFF
+            i += 1
+            next_tick += self.period
+            self._receive_until(next_tick)
+            self._expire(time.monotonic())
+        self.report.final_q = self.q.tolist()
+        self.sock.close()
+        return self.report
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("fri", help="KUKA FRI robot side over UDP")
+    p.add_argument("--client", default="127.0.0.1:30200", help="host:port of the FRI client")
+    p.add_argument("--bind", default="127.0.0.1:0", help="host:port to send from")
+    p.add_argument("--send-period", type=int, default=5, help="ms")
+    p.add_argument("--receive-multiplier", type=int, default=1)
+    p.add_argument("--version", default="1.x", choices=[v.value for v in FriVersion])
+    p.add_argument("--active", type=float, default=2.0, help="seconds in COMMANDING_ACTIVE")
+    p.add_argument("--idle", type=float, default=0.2)
+    p.add_argument("--monitoring", type=float, default=0.3)
+    p.add_argument("--tau", type=float, default=0.005, help="measured-joint lag, s")
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        help=f"kind@t[+duration]; kinds: {', '.join(FAULT_KINDS)}",
+    )
+    p.add_argument("--samples", action="store_true", help="include commanded samples")
+    p.set_defaults(func=main)
+
+
+def _addr(text: str) -> tuple[str, int]:
+    host, _, port = text.rpartition(":")
+    return host, int(port)
+
+
+def main(args: argparse.Namespace) -> int:
+    cfg = EmulatorConfig(
+        client=_addr(args.client),
+        bind=_addr(args.bind),
+        send_period_ms=args.send_period,
+        receive_multiplier=args.receive_multiplier,
+        version=FriVersion(args.version),
+        active=args.active,
+        idle=args.idle,
+        monitoring=args.monitoring,
+        tau=args.tau,
+        faults=[FaultSpec.parse(f) for f in args.fault],
+    )
+    report = FriRobotEmulator(cfg).run()
+    out = report.summary()
+    if args.samples:
+        out["commanded_samples"] = report.commanded_samples
+    json.dump(out, sys.stdout)
+    sys.stdout.write("\n")
+    return 0

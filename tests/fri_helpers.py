@@ -1,0 +1,50 @@
+"""Run our FRI client (and the daemon) against our FRI robot emulator over real UDP."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_emulator(
+    port: int,
+    *,
+    period_ms: int = 5,
+    active: float = 2.0,
+    version: str = "1.x",
+    faults: tuple[str, ...] = (),
+    extra: tuple[str, ...] = (),
+) -> subprocess.Popen:
+    cmd = [
+        sys.executable,
+        "-m",
+        "coachd.cli",
+        "emulate",
+        "fri",
+        "--client",
+        f"127.0.0.1:{port}",
+        "--send-period",
+        str(period_ms),
+        "--active",
+        str(active),
+        "--version",
+        version,
+        *extra,
+    ]
+    for f in faults:
+        cmd += ["--fault", f]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def emulator_report(proc: subprocess.Popen, timeout: float = 30.0) -> dict:
+    out, err = proc.communicate(timeout=timeout)
+    assert proc.returncode == 0, err
+    return json.loads(out)

@@ -1,0 +1,203 @@
+import struct
+import zlib
+
+import numpy as np
+import pytest
+
+from coachd.drivers.base import FaultKind, JointState, Lifecycle
+from coachd.drivers.kuka_fri import (
+    Command,
+    FriDecodeError,
+    FriDriver,
+    FriVersion,
+    Monitoring,
+    Quality,
+    SessionState,
+    decode_command,
+    decode_monitoring,
+    encode_command,
+    encode_monitoring,
+)
+from coachd.drivers.kuka_fri.session import FriSession
+from tests.fri_helpers import emulator_report, free_udp_port, start_emulator
+
+# A command for 2 joints [1.0, -2.0], sequence 1, reflected 2, FRI 1.x — built by hand
+# from the field table: header (1: id 0x34001, 2: seq, 3: reflected), commandData
+# (1: jointPosition → JointValues 1: unpacked doubles), endOfMessageData (1: length).
+HEADER = bytes([0x0A, 0x08, 0x08, 0x81, 0x80, 0x0D, 0x10, 0x01, 0x18, 0x02])
+JOINTS = b"\x09" + struct.pack("<d", 1.0) + b"\x09" + struct.pack("<d", -2.0)
+COMMAND_DATA = bytes([0x12, 0x14, 0x0A, 0x12]) + JOINTS
+GOLDEN_COMMAND = HEADER + COMMAND_DATA + bytes([0x7A, 0x02, 0x08, 0x20])
+
+
+def test_command_encodes_to_the_golden_bytes_and_back():
+    cmd = Command(1, 2, np.array([1.0, -2.0]))
+    assert encode_command(cmd, FriVersion.V1) == GOLDEN_COMMAND
+    back = decode_command(GOLDEN_COMMAND, FriVersion.V1)
+    assert (back.sequence, back.reflected) == (1, 2)
+    np.testing.assert_array_equal(back.joint_position, [1.0, -2.0])
+
+
+def test_packed_doubles_decode_like_unpacked():
+    packed = b"\x0a\x10" + struct.pack("<2d", 1.0, -2.0)
+    data = HEADER + bytes([0x12, 0x14, 0x0A, 0x12]) + packed
+    np.testing.assert_array_equal(decode_command(data, FriVersion.V1).joint_position, [1.0, -2.0])
+
+
+def test_fri_27_framing_length_and_crc():
+    cmd = Command(1, 2, np.array([1.0, -2.0]))
+    framed = encode_command(cmd, FriVersion.V2_7)
+    body = framed[4:-4]
+    assert struct.unpack("<I", framed[:4])[0] == len(body)
+    assert struct.unpack("<I", framed[-4:])[0] == zlib.crc32(body)
+    assert body == HEADER + COMMAND_DATA  # 2.7 has no endOfMessageData
+    bad = framed[:-1] + bytes([framed[-1] ^ 0x01])
+    with pytest.raises(FriDecodeError, match="CRC"):
+        decode_command(bad, FriVersion.V2_7)
+    with pytest.raises(FriDecodeError, match="frame says"):
+        decode_command(framed[:-2], FriVersion.V2_7)
+
+
+def monitoring(seq=5, state=SessionState.COMMANDING_ACTIVE, **kw):
+    base = dict(
+        sequence=seq,
+        session_state=state,
+        quality=Quality.EXCELLENT,
+        send_period_ms=5,
+        receive_multiplier=1,
+        n_joints=7,
+        measured_q=np.arange(7.0) / 10,
+        ipo_q=np.full(7, 0.3),
+    )
+    base.update(kw)
+    return Monitoring(**base)
+
+
+@pytest.mark.parametrize("version", list(FriVersion))
+def test_monitoring_round_trip(version):
+    msg = monitoring(timestamp=(3, 1234))
+    back = decode_monitoring(encode_monitoring(msg, version), version)
+    assert back.session_state is SessionState.COMMANDING_ACTIVE
+    np.testing.assert_array_equal(back.measured_q, msg.measured_q)
+    np.testing.assert_array_equal(back.ipo_q, msg.ipo_q)
+    assert back.timestamp == (3, 1234) and back.receive_multiplier == 1
+
+
+def test_wrong_id_missing_required_fields_and_nan_are_rejected():
+    with pytest.raises(FriDecodeError, match="message id"):
+        decode_monitoring(GOLDEN_COMMAND, FriVersion.V1)
+    with pytest.raises(FriDecodeError, match="required"):
+        decode_command(COMMAND_DATA, FriVersion.V1)  # no header
+    nan = Command(1, 2, np.array([np.nan, 0.0]))
+    with pytest.raises(FriDecodeError, match="NaN"):
+        decode_command(encode_command(nan, FriVersion.V1), FriVersion.V1)
+    with pytest.raises(FriDecodeError, match="exceeds"):
+        decode_command(b"\x00" * 2000, FriVersion.V1)
+
+
+def test_fuzzed_datagrams_never_crash_the_decoder():
+    rng = np.random.default_rng(0)
+    good = [encode_monitoring(monitoring(), v) for v in FriVersion]
+    accepted = rejected = 0
+    for i in range(6000):
+        version = list(FriVersion)[i % 3]
+        if i % 2:
+            data = bytearray(good[i % 3])
+            for _ in range(int(rng.integers(1, 6))):
+                op = rng.integers(3)
+                pos = int(rng.integers(max(len(data), 1)))
+                if op == 0 and data:
+                    data[pos] = int(rng.integers(256))
+                elif op == 1:
+                    del data[pos:]
+                else:
+                    data[pos:pos] = bytes(rng.integers(0, 256, int(rng.integers(1, 9))).tolist())
+            data = bytes(data)
+        else:
+            data = bytes(rng.integers(0, 256, int(rng.integers(0, 300))).tolist())
+        try:
+            decode_monitoring(data, version)
+            accepted += 1
+        except FriDecodeError:
+            rejected += 1
+    assert rejected > 3000 and accepted + rejected == 6000
+
+
+def test_session_replies_by_state_counters_and_multiplier():
+    s = FriSession(7)
+    reply, _ = s.on_monitoring(monitoring(0, SessionState.IDLE))
+    assert reply is None  # IDLE sends nothing
+    reply, _ = s.on_monitoring(monitoring(1, SessionState.MONITORING_READY))
+    assert reply is not None and reply.joint_position is None
+    assert (reply.sequence, reply.reflected) == (0, 1)
+    reply, _ = s.on_monitoring(monitoring(2, SessionState.COMMANDING_WAIT))
+    np.testing.assert_array_equal(reply.joint_position, np.full(7, 0.3))  # IPO echoed
+    s.commanding = True
+    s.target[:] = 0.7
+    reply, _ = s.on_monitoring(monitoring(5, SessionState.COMMANDING_ACTIVE))
+    np.testing.assert_array_equal(reply.joint_position, np.full(7, 0.7))
+    assert (reply.sequence, reply.reflected) == (2, 5) and s.lost_packets == 2
+    assert s.on_monitoring(monitoring(5))[0] is None and s.duplicates == 1
+    assert s.on_monitoring(monitoring(4))[0] is None and s.stale == 1
+    s2 = FriSession(7)
+    replies = [s2.on_monitoring(monitoring(k, receive_multiplier=2))[0] for k in range(6)]
+    assert [r is not None for r in replies] == [True, False, True, False, True, False]
+
+
+def test_session_faults_while_commanding():
+    s = FriSession(7)
+    s.on_monitoring(monitoring(0))
+    s.commanding = True
+    _, faults = s.on_monitoring(monitoring(1, quality=Quality.FAIR))
+    assert [f.kind for f in faults] == [FaultKind.PROTOCOL]
+    _, faults = s.on_monitoring(monitoring(2, SessionState.MONITORING_READY))
+    assert any("left COMMANDING_ACTIVE" in f.message for f in faults)
+
+
+def drive_session(port: int, period: float, *, version=FriVersion.V1, command=True):
+    drv = FriDriver(7, period, bind="127.0.0.1", port=port, version=version)
+    drv.configure()
+    state = JointState.zeros(7)
+    q0 = None
+    while True:
+        drv.read(state)
+        if (
+            drv.session.state == SessionState.COMMANDING_ACTIVE
+            and q0 is None
+            and command
+            and not drv.health.faulted
+        ):
+            drv.activate()
+            q0, t0 = state.q.copy(), state.t
+        if drv.lifecycle is Lifecycle.ACTIVE:
+            drv.write(q0 + 0.05 * np.sin(2 * np.pi * (state.t - t0)))
+        else:
+            drv.advance()
+        if any(f.kind is FaultKind.TIMEOUT for f in drv.health.faults):
+            break
+    drv.shutdown()
+    return drv
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("period_ms", "version"), [(5, "1.x"), (2, "2.7")])
+def test_full_session_against_the_emulator_loses_no_reply(period_ms, version):
+    port = free_udp_port()
+    emu = start_emulator(port, period_ms=period_ms, active=1.5, version=version)
+    drv = drive_session(port, period_ms / 1000, version=FriVersion(version))
+    rep = emulator_report(emu)
+    states = [s for _, s in rep["states"]]
+    assert states == [
+        "MONITORING_WAIT",
+        "MONITORING_READY",
+        "COMMANDING_WAIT",
+        "COMMANDING_ACTIVE",
+        "MONITORING_READY",
+        "IDLE",
+    ]
+    assert rep["missed_replies"] == 0 and rep["bad_replies"] == 0
+    assert rep["replies"] == rep["expected_replies"] > 0
+    assert drv.health.lost_packets == 0
+    kinds = [f.kind for f in drv.health.faults]
+    # commanding was ended by the robot (script end) and then the robot went silent
+    assert FaultKind.PROTOCOL in kinds and kinds[-1] is FaultKind.TIMEOUT
