@@ -201,3 +201,112 @@ def test_full_session_against_the_emulator_loses_no_reply(period_ms, version):
     kinds = [f.kind for f in drv.health.faults]
     # commanding was ended by the robot (script end) and then the robot went silent
     assert FaultKind.PROTOCOL in kinds and kinds[-1] is FaultKind.TIMEOUT
+
+
+def run_daemon_over_fri(faults=(), active=1.6, period_ms=5):
+    from dataclasses import replace
+
+    from coachd.daemon.core import Phase
+    from coachd.daemon.profiles import sim_profile
+    from tests.daemon_helpers import core_with_records
+
+    port = free_udp_port()
+    emu = start_emulator(port, period_ms=period_ms, active=active, faults=faults)
+    setup = sim_profile("iiwa-fri", rate=1000 / period_ms)
+    setup = replace(setup, driver_params={"bind": "127.0.0.1", "port": port, "version": "1.x"})
+    core, records = core_with_records(setup)
+    core.start()
+    try:
+        core.run(
+            2000,
+            until=lambda: (
+                core.driver.session.state == SessionState.COMMANDING_ACTIVE
+                or core.phase is Phase.FAULT
+            ),
+        )
+        core.arm()
+        core.run(2)
+        core.start_rollout()
+        core.run(
+            2000,
+            until=lambda: (
+                (core.rollouts > 0 and core.phase is Phase.ARMED) or core.phase is Phase.FAULT
+            ),
+        )
+        phase = core.phase
+        if phase is Phase.ARMED:
+            core.disarm()
+            core.run(2)
+        # keep answering (disarmed) until the robot's script ends and it goes silent
+        core.run(3000, until=lambda: core.phase is Phase.FAULT)
+    finally:
+        core.close()
+    return phase, core, records, emulator_report(emu)
+
+
+@pytest.mark.slow
+def test_daemon_executes_a_primitive_over_fri_like_over_the_sim_driver():
+    from coachd.daemon.core import Phase
+    from coachd.daemon.profiles import sim_profile, with_loop
+    from tests.daemon_helpers import core_with_records
+
+    phase, core, records, rep = run_daemon_over_fri()
+    assert phase is Phase.ARMED, core.gate.latched
+    (rec,) = records
+    assert rec["completed"]
+    # the emulated robot's measured joints follow the commanded trajectory (5 ms lag)
+    assert np.abs(rec["q"] - rec["q_command"]).max() < 0.01
+    assert rep["missed_replies"] == 0
+    # the same primitive on the MuJoCo driver commands the same trajectory
+    sim = with_loop(sim_profile("sim-iiwa", rate=200.0), pace=False)
+    sim_core, sim_records = core_with_records(sim)
+    sim_core.start()
+    sim_core.arm()
+    sim_core.run(2)
+    sim_core.start_rollout()
+    sim_core.run(3000, until=lambda: sim_core.rollouts > 0 and sim_core.phase is Phase.ARMED)
+    sim_core.close()
+    (srec,) = sim_records
+    assert srec["q_command"].shape == rec["q_command"].shape
+    np.testing.assert_allclose(srec["q_command"], rec["q_command"], atol=1e-6)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "kind"),
+    [
+        ("drop@1.0+0.1", FaultKind.TIMEOUT),
+        ("corrupt@1.0", FaultKind.DECODE_ERROR),
+        ("poor@1.0+0.1", FaultKind.PROTOCOL),
+        ("safety_stop@1.0+0.1", FaultKind.ROBOT_SAFETY),
+        ("t1@1.0", FaultKind.MODE_CHANGE),
+        ("end@1.0", FaultKind.PROTOCOL),
+    ],
+)
+def test_each_fault_hook_gives_its_typed_fault_and_a_safe_stop(fault, kind):
+    from coachd.daemon.core import Phase
+    from coachd.safety import SafetyRule
+
+    phase, core, records, _ = run_daemon_over_fri(faults=(fault,))
+    assert phase is Phase.FAULT
+    assert core.gate.latched.rule is SafetyRule.DRIVER
+    assert core.driver.health.faults[0].kind is kind, core.driver.health.faults
+    assert core.driver.lifecycle is not Lifecycle.ACTIVE  # stopped commanding at once
+    assert records and not records[-1]["completed"]
+    # nothing was commanded after the fault
+    rec = records[-1]
+    assert rec["t"][-1] <= core.driver.health.faults[0].t + 0.011
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "counter"),
+    [("drop@1.0", "lost_packets"), ("duplicate@1.0+0.05", "duplicates"), ("reorder@1.0", "stale")],
+)
+def test_transient_packet_faults_are_counted_not_fatal(fault, counter):
+    from coachd.daemon.core import Phase
+
+    phase, core, records, _ = run_daemon_over_fri(faults=(fault,))
+    assert phase is Phase.ARMED, core.gate.latched
+    assert records[-1]["completed"]
+    assert getattr(core.driver.session, counter) >= 1

@@ -103,6 +103,7 @@ class Report:
     expected_replies: int = 0
     replies: int = 0
     missed_replies: int = 0
+    missed_while_commanding: int = 0
     bad_replies: int = 0
     wrong_reflection: int = 0
     latencies_us: list[float] = field(default_factory=list)
@@ -117,6 +118,7 @@ class Report:
             "expected_replies": self.expected_replies,
             "replies": self.replies,
             "missed_replies": self.missed_replies,
+            "missed_while_commanding": self.missed_while_commanding,
             "bad_replies": self.bad_replies,
             "wrong_reflection": self.wrong_reflection,
             "latency_us": {
@@ -209,11 +211,14 @@ class FriRobotEmulator:
         if any(f.kind == "poor" and f.active(t, self.period) for f in self.cfg.faults):
             self.quality = Quality.POOR
             return
+        # Our model of the controller's grading (KUKA's exact rule is not public): over
+        # the last 20 expected replies, EXCELLENT = none lost and all within half a
+        # period; GOOD = at most one lost and all within two periods; FAIR = ≤ 3 lost.
         misses = sum(1 for missed, _ in self._recent if missed)
         worst = max((lat for missed, lat in self._recent if not missed), default=0.0)
         if misses == 0 and worst < 0.5 * self.period:
             self.quality = Quality.EXCELLENT
-        elif misses <= 1 and worst < self.period:
+        elif misses <= 1 and worst < 2 * self.period:
             self.quality = Quality.GOOD
         elif misses <= 3:
             self.quality = Quality.FAIR
@@ -252,9 +257,12 @@ class FriRobotEmulator:
         if "drop" in kinds:
             return
         if "corrupt" in kinds:
-            data = bytearray(data)
-            data[len(data) // 2] ^= 0xFF
-            data = bytes(data)
+            if self.cfg.version.framed:  # a flipped bit: the CRC-32 catches it
+                flipped = bytearray(data)
+                flipped[len(flipped) // 2] ^= 0x01
+                data = bytes(flipped)
+            else:  # no CRC before 2.7: a flipped bit in a double would pass, so truncate
+                data = data[: len(data) // 2]
         if "delay" in kinds:
             self._held.append((time.monotonic() + 3 * self.period, data))
             return
@@ -312,6 +320,8 @@ class FriRobotEmulator:
             seq, _ = self._awaiting.popleft()
             self._sent_at.pop(seq, None)
             self.report.missed_replies += 1
+            if self.state in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
+                self.report.missed_while_commanding += 1
             self._recent.append((True, 0.0))
 
     def run(self, extra: float = 0.0) -> Report:
@@ -339,7 +349,7 @@ class FriRobotEmulator:
             now = time.monotonic()
             self._sent_at[self.seq] = now
             if self.state != SessionState.IDLE and i % self.cfg.receive_multiplier == 0:
-                self._awaiting.append((self.seq, now + self.period))
+                self._awaiting.append((self.seq, now + 2 * self.period))  # later = lost
                 self.report.expected_replies += 1
             else:
                 self._sent_at.pop(self.seq, None)
