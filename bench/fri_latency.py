@@ -6,8 +6,9 @@
 Starts ``coachd emulate fri`` (the robot side, the clock) and ``coachd daemon
 --profile iiwa-fri`` (exactly as on the robot: it listens on 30200) as two
 processes; the daemon arms when the robot reaches COMMANDING_ACTIVE and runs
-roll-outs back to back. Latency is what the robot sees: monitoring message
-sent → command received. Writes ``bench/results/fri/{results.json,table.md}``.
+roll-outs back to back. The emulator runs SCHED_FIFO 80 (a robot controller
+is real-time), the daemon SCHED_FIFO 70. Latency is what the robot sees:
+monitoring message sent → command received. Writes ``bench/results/fri/{results.json,table.md}``.
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ def run(period_ms: int, seconds: float) -> dict:
             str(period_ms),
             "--active",
             str(seconds),
+            "--realtime-priority",
+            "80",
         ],
         capture_output=True,
         text=True,

@@ -37,6 +37,8 @@ def start_emulator(
         str(active),
         "--version",
         version,
+        "--realtime-priority",
+        "60",
         *extra,
     ]
     for f in faults:

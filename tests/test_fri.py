@@ -3,6 +3,8 @@ import zlib
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from coachd.drivers.base import FaultKind, JointState, Lifecycle
 from coachd.drivers.kuka_fri import (
@@ -123,6 +125,40 @@ def test_fuzzed_datagrams_never_crash_the_decoder():
     assert rejected > 3000 and accepted + rejected == 6000
 
 
+@settings(max_examples=400, deadline=None)
+@given(data=st.binary(max_size=400), version=st.sampled_from(list(FriVersion)))
+def test_decoder_property_random_bytes_only_ever_reject(data, version):
+    try:
+        decode_monitoring(data, version)
+        decode_command(data, version)
+    except FriDecodeError:
+        pass
+
+
+@settings(max_examples=400, deadline=None)
+@given(
+    version=st.sampled_from(list(FriVersion)),
+    edits=st.lists(
+        st.tuples(st.integers(0, 10_000), st.integers(0, 255), st.booleans()),
+        min_size=1,
+        max_size=6,
+    ),
+)
+def test_decoder_property_mutated_messages_only_ever_reject(version, edits):
+    data = bytearray(encode_monitoring(monitoring(), version))
+    for pos, value, insert in edits:
+        pos %= len(data) + 1
+        if insert:
+            data[pos:pos] = bytes([value])
+        elif data:
+            data[pos % len(data)] = value
+    try:
+        msg = decode_monitoring(bytes(data), version)
+    except FriDecodeError:
+        return
+    assert msg.measured_q is None or np.all(np.isfinite(msg.measured_q))
+
+
 def test_session_replies_by_state_counters_and_multiplier():
     s = FriSession(7)
     reply, _ = s.on_monitoring(monitoring(0, SessionState.IDLE))
@@ -155,6 +191,24 @@ def test_session_faults_while_commanding():
 
 
 def drive_session(port: int, period: float, *, version=FriVersion.V1, command=True):
+    import gc
+
+    from coachd.daemon.realtime import enable_realtime, restore_normal_scheduling
+
+    # as the daemon does: no garbage collection pauses, SCHED_FIFO where permitted
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    enable_realtime(50, lock_memory=False)
+    try:
+        return _drive_session(port, period, version=version, command=command)
+    finally:
+        restore_normal_scheduling()
+        gc.enable()
+        gc.unfreeze()
+
+
+def _drive_session(port: int, period: float, *, version=FriVersion.V1, command=True):
     drv = FriDriver(7, period, bind="127.0.0.1", port=port, version=version)
     drv.configure()
     state = JointState.zeros(7)
@@ -180,10 +234,18 @@ def drive_session(port: int, period: float, *, version=FriVersion.V1, command=Tr
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize(("period_ms", "version"), [(5, "1.x"), (2, "2.7")])
-def test_full_session_against_the_emulator_loses_no_reply(period_ms, version):
+@pytest.mark.parametrize(
+    ("period_ms", "version", "multiplier"), [(5, "1.x", 1), (2, "2.7", 1), (5, "2.5", 2)]
+)
+def test_full_session_against_the_emulator_loses_no_reply(period_ms, version, multiplier):
     port = free_udp_port()
-    emu = start_emulator(port, period_ms=period_ms, active=1.5, version=version)
+    emu = start_emulator(
+        port,
+        period_ms=period_ms,
+        active=1.5,
+        version=version,
+        extra=("--receive-multiplier", str(multiplier)),
+    )
     drv = drive_session(port, period_ms / 1000, version=FriVersion(version))
     rep = emulator_report(emu)
     states = [s for _, s in rep["states"]]
@@ -195,8 +257,10 @@ def test_full_session_against_the_emulator_loses_no_reply(period_ms, version):
         "MONITORING_READY",
         "IDLE",
     ]
-    assert rep["missed_replies"] == 0 and rep["bad_replies"] == 0
+    assert rep["missed_replies"] == 0, rep["latency_us"]
+    assert rep["bad_replies"] == 0
     assert rep["replies"] == rep["expected_replies"] > 0
+    assert rep["replies"] <= rep["sent"] / multiplier + 1  # only every multiplier-th answered
     assert drv.health.lost_packets == 0
     kinds = [f.kind for f in drv.health.faults]
     # commanding was ended by the robot (script end) and then the robot went silent
@@ -301,7 +365,12 @@ def test_each_fault_hook_gives_its_typed_fault_and_a_safe_stop(fault, kind):
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("fault", "counter"),
-    [("drop@1.0", "lost_packets"), ("duplicate@1.0+0.05", "duplicates"), ("reorder@1.0", "stale")],
+    [
+        ("drop@1.0", "lost_packets"),
+        ("duplicate@1.0+0.05", "duplicates"),
+        ("reorder@1.0", "stale"),
+        ("delay@1.0", "stale"),
+    ],
 )
 def test_transient_packet_faults_are_counted_not_fatal(fault, counter):
     from coachd.daemon.core import Phase

@@ -104,6 +104,7 @@ class Report:
     replies: int = 0
     missed_replies: int = 0
     missed_while_commanding: int = 0
+    missed_seqs: list[tuple[int, str]] = field(default_factory=list)
     bad_replies: int = 0
     wrong_reflection: int = 0
     latencies_us: list[float] = field(default_factory=list)
@@ -119,6 +120,7 @@ class Report:
             "replies": self.replies,
             "missed_replies": self.missed_replies,
             "missed_while_commanding": self.missed_while_commanding,
+            "missed_seqs": self.missed_seqs,
             "bad_replies": self.bad_replies,
             "wrong_reflection": self.wrong_reflection,
             "latency_us": {
@@ -277,49 +279,66 @@ class FriRobotEmulator:
             self._reorder = None
 
     def _receive_until(self, deadline: float) -> None:
+        """Take replies until ``deadline``; always drain what already arrived first.
+
+        If this process was descheduled past the deadline, replies waiting in
+        the socket are still counted as received (with their arrival seen late),
+        not as lost: the emulator's own hiccup must not be blamed on the client.
+        """
         while True:
             now = time.monotonic()
             for item in [h for h in self._held if h[0] <= now]:
                 self._held.remove(item)
                 self.sock.sendto(item[1], self.cfg.client)
             remaining = deadline - now
-            if remaining <= 0:
-                return
-            self.sock.settimeout(min(remaining, self.period / 4) if self._held else remaining)
+            timeout = max(remaining, 0.0)
+            if self._held:
+                timeout = min(timeout, self.period / 4)
+            self.sock.settimeout(timeout if timeout > 0 else None)
+            if timeout <= 0:
+                self.sock.setblocking(False)
             try:
                 data, _ = self.sock.recvfrom(2048)
-            except TimeoutError:
+            except (TimeoutError, BlockingIOError):
+                if remaining <= 0:
+                    return
                 continue
-            received = time.monotonic()
-            try:
-                cmd = decode_command(data, self.cfg.version)
-            except FriDecodeError:
-                self.report.bad_replies += 1
-                continue
-            sent = self._sent_at.pop(cmd.reflected, None)
-            if sent is None:
-                self.report.wrong_reflection += 1
-                continue
-            self.report.replies += 1
-            latency = received - sent
-            self.report.latencies_us.append(latency * 1e6)
-            for k, (seq, _) in enumerate(self._awaiting):
-                if seq == cmd.reflected:
-                    del self._awaiting[k]
-                    break
-            self._recent.append((False, latency))
-            if (
-                self.state == SessionState.COMMANDING_ACTIVE
-                and cmd.joint_position is not None
-                and cmd.joint_position.size == self.cfg.n_joints
-            ):
-                self.q_cmd[:] = cmd.joint_position
+            finally:
+                self.sock.setblocking(True)
+            self._take(data, time.monotonic())
+
+    def _take(self, data: bytes, received: float) -> None:
+        try:
+            cmd = decode_command(data, self.cfg.version)
+        except FriDecodeError:
+            self.report.bad_replies += 1
+            return
+        sent = self._sent_at.pop(cmd.reflected, None)
+        if sent is None:
+            self.report.wrong_reflection += 1
+            return
+        self.report.replies += 1
+        latency = received - sent
+        self.report.latencies_us.append(latency * 1e6)
+        for k, (seq, _) in enumerate(self._awaiting):
+            if seq == cmd.reflected:
+                del self._awaiting[k]
+                break
+        self._recent.append((False, latency))
+        if (
+            self.state == SessionState.COMMANDING_ACTIVE
+            and cmd.joint_position is not None
+            and cmd.joint_position.size == self.cfg.n_joints
+        ):
+            self.q_cmd[:] = cmd.joint_position
 
     def _expire(self, now: float) -> None:
         while self._awaiting and self._awaiting[0][1] < now:
             seq, _ = self._awaiting.popleft()
             self._sent_at.pop(seq, None)
             self.report.missed_replies += 1
+            if len(self.report.missed_seqs) < 100:
+                self.report.missed_seqs.append((seq, self.state.name))
             if self.state in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
                 self.report.missed_while_commanding += 1
             self._recent.append((True, 0.0))
@@ -385,6 +404,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         help=f"kind@t[+duration]; kinds: {', '.join(FAULT_KINDS)}",
     )
     p.add_argument("--samples", action="store_true", help="include commanded samples")
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        help="SCHED_FIFO priority for the emulator (a real robot is real-time)",
+    )
     p.set_defaults(func=main)
 
 
@@ -406,6 +431,10 @@ def main(args: argparse.Namespace) -> int:
         tau=args.tau,
         faults=[FaultSpec.parse(f) for f in args.fault],
     )
+    if args.realtime_priority is not None:
+        from coachd.daemon.realtime import enable_realtime
+
+        enable_realtime(args.realtime_priority, lock_memory=False)
     report = FriRobotEmulator(cfg).run()
     out = report.summary()
     if args.samples:
