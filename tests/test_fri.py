@@ -86,7 +86,9 @@ def test_monitoring_round_trip(version):
 
 
 def test_wrong_id_missing_required_fields_and_nan_are_rejected():
-    with pytest.raises(FriDecodeError, match="message id"):
+    from coachd.drivers.kuka_fri.messages import FriWrongMessageId
+
+    with pytest.raises(FriWrongMessageId, match="message id 0x34001, expected 0x245142"):
         decode_monitoring(GOLDEN_COMMAND, FriVersion.V1)
     with pytest.raises(FriDecodeError, match="required"):
         decode_command(COMMAND_DATA, FriVersion.V1)  # no header

@@ -30,6 +30,7 @@ from coachd.drivers.kuka_fri.messages import (
     MAX_DATAGRAM,
     FriDecodeError,
     FriVersion,
+    FriWrongMessageId,
     SessionState,
     decode_monitoring,
     encode_command,
@@ -121,9 +122,12 @@ class FriDriver(Driver):
             try:
                 msg = decode_monitoring(bytes(self._rx[:n]), self.version)
             except FriDecodeError as exc:
-                self.report(
-                    DriverFault(FaultKind.DECODE_ERROR, str(exc), time.monotonic() - self._t0)
+                kind = (
+                    FaultKind.PROTOCOL
+                    if isinstance(exc, FriWrongMessageId)
+                    else FaultKind.DECODE_ERROR
                 )
+                self.report(DriverFault(kind, str(exc), time.monotonic() - self._t0))
                 continue  # wait for the next (good) one; the fault is latched
             self._robot = addr
             reply, faults = self.session.on_monitoring(msg)

@@ -91,7 +91,11 @@ class OverlayType(IntEnum):
 
 
 class FriDecodeError(ValueError):
-    """A datagram that is not a valid FRI message (bad bytes, CRC, id, missing field)."""
+    """A datagram that is not a valid FRI message (bad bytes, CRC, missing field)."""
+
+
+class FriWrongMessageId(FriDecodeError):
+    """A well-formed message with the wrong identifier: not what this end expects."""
 
 
 @dataclass
@@ -254,7 +258,7 @@ def _header_of(fields: dict, expected_id: int) -> tuple[int, int]:
     seq = wire.get_varint(head, 2, required=True, what="header")
     ref = wire.get_varint(head, 3, required=True, what="header")
     if mid != expected_id:
-        raise FriDecodeError(f"message id 0x{mid:x}, expected 0x{expected_id:x}")
+        raise FriWrongMessageId(f"message id 0x{mid:x}, expected 0x{expected_id:x}")
     return int(seq) & 0xFFFFFFFF, int(ref) & 0xFFFFFFFF  # type: ignore[arg-type]
 
 
