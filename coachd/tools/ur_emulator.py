@@ -1,0 +1,435 @@
+"""URSim-lite: enough of a Universal Robots controller for the unmodified ``ur-rtde`` client.
+
+Work in progress (issue 10): RTDE on TCP 30004 (protocol and controller
+version, output/input recipes with the standard UR types, data packages at
+500 Hz, start/pause), the script port 30003 (an uploaded ``def …: … end``
+script makes runtime_state PLAYING), the dashboard on 29999, the register
+command handshake (ready/done on output_int_register_0, command id on
+input_int_register_0) and a first-order joint plant following servoJ targets.
+Bind it to any loopback address: the client's ports are fixed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import socket
+import struct
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+log = logging.getLogger("coachd.emulate.ur")
+
+# wire formats of the RTDE types (big-endian)
+TYPE_FORMATS = {
+    "BOOL": "?",
+    "UINT8": "B",
+    "UINT32": "I",
+    "UINT64": "Q",
+    "INT32": "i",
+    "DOUBLE": "d",
+    "VECTOR3D": "3d",
+    "VECTOR6D": "6d",
+    "VECTOR6INT32": "6i",
+    "VECTOR6UINT32": "6I",
+}
+
+_V6 = "VECTOR6D"
+OUTPUT_TYPES: dict[str, str] = {
+    "timestamp": "DOUBLE",
+    "target_q": _V6,
+    "target_qd": _V6,
+    "target_qdd": _V6,
+    "target_current": _V6,
+    "target_moment": _V6,
+    "actual_q": _V6,
+    "actual_qd": _V6,
+    "actual_current": _V6,
+    "joint_control_output": _V6,
+    "actual_TCP_pose": _V6,
+    "actual_TCP_speed": _V6,
+    "actual_TCP_force": _V6,
+    "target_TCP_pose": _V6,
+    "target_TCP_speed": _V6,
+    "actual_digital_input_bits": "UINT64",
+    "joint_temperatures": _V6,
+    "actual_execution_time": "DOUBLE",
+    "robot_mode": "INT32",
+    "joint_mode": "VECTOR6INT32",
+    "safety_mode": "INT32",
+    "safety_status": "INT32",
+    "actual_tool_accelerometer": "VECTOR3D",
+    "speed_scaling": "DOUBLE",
+    "target_speed_fraction": "DOUBLE",
+    "actual_momentum": "DOUBLE",
+    "actual_main_voltage": "DOUBLE",
+    "actual_robot_voltage": "DOUBLE",
+    "actual_robot_current": "DOUBLE",
+    "actual_joint_voltage": _V6,
+    "actual_digital_output_bits": "UINT64",
+    "runtime_state": "UINT32",
+    "standard_analog_input0": "DOUBLE",
+    "standard_analog_input1": "DOUBLE",
+    "standard_analog_output0": "DOUBLE",
+    "standard_analog_output1": "DOUBLE",
+    "robot_status_bits": "UINT32",
+    "safety_status_bits": "UINT32",
+    "ft_raw_wrench": _V6,
+    "payload": "DOUBLE",
+    "payload_cog": "VECTOR3D",
+    "payload_inertia": _V6,
+    "elbow_position": "VECTOR3D",
+    "elbow_velocity": "VECTOR3D",
+    "output_bit_registers0_to_31": "UINT32",
+    "output_bit_registers32_to_63": "UINT32",
+    "tool_mode": "UINT32",
+    "tool_analog_input0": "DOUBLE",
+    "tool_analog_input1": "DOUBLE",
+    "tool_output_voltage": "INT32",
+    "tool_output_current": "DOUBLE",
+    "tool_temperature": "DOUBLE",
+}
+INPUT_TYPES: dict[str, str] = {
+    "speed_slider_mask": "UINT32",
+    "speed_slider_fraction": "DOUBLE",
+    "standard_digital_output_mask": "UINT8",
+    "standard_digital_output": "UINT8",
+    "configurable_digital_output_mask": "UINT8",
+    "configurable_digital_output": "UINT8",
+    "tool_digital_output_mask": "UINT8",
+    "tool_digital_output": "UINT8",
+    "standard_analog_output_mask": "UINT8",
+    "standard_analog_output_type": "UINT8",
+    "standard_analog_output_0": "DOUBLE",
+    "standard_analog_output_1": "DOUBLE",
+    "input_bit_registers0_to_31": "UINT32",
+    "input_bit_registers32_to_63": "UINT32",
+    "external_force_torque": _V6,
+    "payload_mass": "DOUBLE",
+    "payload_cog": "VECTOR3D",
+}
+for _i in range(48):
+    OUTPUT_TYPES[f"output_int_register_{_i}"] = "INT32"
+    OUTPUT_TYPES[f"output_double_register_{_i}"] = "DOUBLE"
+    OUTPUT_TYPES[f"output_bit_register_{_i + 64}"] = "BOOL"
+    INPUT_TYPES[f"input_int_register_{_i}"] = "INT32"
+    INPUT_TYPES[f"input_double_register_{_i}"] = "DOUBLE"
+    INPUT_TYPES[f"input_bit_register_{_i + 64}"] = "BOOL"
+
+REALTIME_COMMANDS = {9, 10, 11, 24}  # speedJ, speedL, servoJ, servoL: ready stays 1
+CMD_MOVEJ, CMD_SERVOJ, CMD_SPEEDSTOP, CMD_SERVOSTOP = 1, 11, 15, 16
+CMD_SET_WATCHDOG, CMD_KICK_WATCHDOG, CMD_STOP_SCRIPT = 35, 99, 255
+PLAYING, STOPPED = 2, 1
+
+
+def _package(kind: str, payload: bytes) -> bytes:
+    return struct.pack(">HB", len(payload) + 3, ord(kind)) + payload
+
+
+@dataclass
+class Recipe:
+    names: list[str]
+    fmt: struct.Struct
+
+
+@dataclass
+class ControllerState:
+    q: np.ndarray
+    qd: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    target: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    runtime_state: int = STOPPED
+    robot_mode: int = 7  # RUNNING
+    safety_mode: int = 1  # NORMAL
+    safety_status_bits: int = 1  # normal mode
+    int_out: list[int] = field(default_factory=lambda: [0] * 48)
+    double_out: list[float] = field(default_factory=lambda: [0.0] * 48)
+    inputs: dict[str, object] = field(default_factory=dict)
+    t0: float = field(default_factory=time.monotonic)
+    busy_command: int = 0  # a non-real-time command being processed
+    servo_commands: int = 0
+
+
+class URControllerEmulator:
+    def __init__(
+        self,
+        host: str = "127.0.0.2",
+        frequency: float = 500.0,
+        initial_q: tuple[float, ...] = (0.0, -1.2, 1.5, -1.8, -1.57, 0.0),
+        tau: float = 0.01,
+    ):
+        self.host = host
+        self.frequency = frequency
+        self.tau = tau
+        self.state = ControllerState(np.array(initial_q, dtype=float))
+        self.state.target[:] = self.state.q
+        self.lock = threading.Lock()
+        self.stop = threading.Event()
+        self._streams: list[tuple[socket.socket, int, Recipe]] = []
+        self._input_recipes: dict[int, Recipe] = {}
+        self._servers: list[socket.socket] = []
+        self.rejected = 0  # malformed packages refused
+
+    # -- servers ----------------------------------------------------------------------
+
+    def start(self) -> None:
+        for port, handler in ((30004, self._rtde), (30003, self._script), (29999, self._dash)):
+            srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            srv.bind((self.host, port))
+            srv.listen(8)
+            srv.settimeout(0.2)
+            self._servers.append(srv)
+            threading.Thread(target=self._accept, args=(srv, handler), daemon=True).start()
+        threading.Thread(target=self._tick, daemon=True).start()
+
+    def _accept(self, srv: socket.socket, handler) -> None:  # type: ignore[no-untyped-def]
+        while not self.stop.is_set():
+            try:
+                conn, _ = srv.accept()
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            threading.Thread(target=handler, args=(conn,), daemon=True).start()
+
+    def _dash(self, conn: socket.socket) -> None:
+        conn.sendall(b"Connected: Universal Robots Dashboard Server\n")
+        replies = {
+            "PolyscopeVersion": "URSoftware 5.9.0.0 (Jan 01 2021)",
+            "get serial number": "20185500000",
+            "is in remote control": "true",
+            "robotmode": "Robotmode: RUNNING",
+            "safetystatus": "Safetystatus: NORMAL",
+        }
+        buf = b""
+        with conn:
+            while not self.stop.is_set():
+                data = conn.recv(1024)
+                if not data:
+                    return
+                buf += data
+                while b"\n" in buf:
+                    line, buf = buf.split(b"\n", 1)
+                    cmd = line.decode(errors="replace").strip()
+                    conn.sendall((replies.get(cmd, f"{cmd}: ok") + "\n").encode())
+
+    def _script(self, conn: socket.socket) -> None:
+        text = b""
+        with conn:
+            while not self.stop.is_set():
+                data = conn.recv(65536)
+                if not data:
+                    return
+                text += data
+                if b"def " in text and text.rstrip().endswith(b"end"):
+                    with self.lock:
+                        self.state.runtime_state = PLAYING
+                        self.state.int_out[0] = 1  # the script is ready for commands
+                    text = b""
+
+    def _rtde(self, conn: socket.socket) -> None:
+        buf = b""
+        with conn:
+            while not self.stop.is_set():
+                try:
+                    data = conn.recv(65536)
+                except OSError:
+                    return
+                if not data:
+                    return
+                buf += data
+                while len(buf) >= 3:
+                    size, kind = struct.unpack(">HB", buf[:3])
+                    if size < 3 or len(buf) < size:
+                        break
+                    payload, buf = buf[3:size], buf[size:]
+                    try:
+                        self._handle(conn, chr(kind), payload)
+                    except (struct.error, UnicodeDecodeError, ValueError, KeyError) as exc:
+                        self.rejected += 1
+                        log.warning(
+                            "rejected RTDE package %r (%d bytes): %s", chr(kind), len(payload), exc
+                        )
+                if len(buf) >= 3 and struct.unpack(">H", buf[:2])[0] < 3:
+                    log.warning("rejected RTDE stream: package size below the header")
+                    return  # a size below the header can never resync: drop the client
+
+    def _handle(self, conn: socket.socket, kind: str, payload: bytes) -> None:
+        if kind == "V":
+            conn.sendall(_package("V", b"\x01"))
+        elif kind not in "vOISPU":
+            raise ValueError(f"unknown package type {ord(kind)}")
+        elif kind == "v":
+            conn.sendall(_package("v", struct.pack(">IIII", 5, 9, 0, 0)))
+        elif kind == "O":
+            freq = struct.unpack(">d", payload[:8])[0]
+            names = [n for n in payload[8:].decode().split(",") if n]
+            types = [OUTPUT_TYPES.get(n, "NOT_FOUND") for n in names]
+            rid = len(self._streams) + 1
+            fmt = ">B" + "".join(TYPE_FORMATS[t] for t in types if t != "NOT_FOUND")
+            conn.sendall(_package("O", bytes([rid]) + ",".join(types).encode()))
+            if "NOT_FOUND" not in types:
+                self._pending_out = (conn, rid, Recipe(names, struct.Struct(fmt)), freq)
+        elif kind == "I":
+            names = [n for n in payload.decode().split(",") if n]
+            types = [INPUT_TYPES.get(n, "NOT_FOUND") for n in names]
+            rid = len(self._input_recipes) + 1
+            conn.sendall(_package("I", bytes([rid]) + ",".join(types).encode()))
+            if "NOT_FOUND" not in types:
+                fmt = ">" + "".join(TYPE_FORMATS[t] for t in types)
+                self._input_recipes[rid] = Recipe(names, struct.Struct(fmt))
+        elif kind == "S":
+            pending = getattr(self, "_pending_out", None)
+            if pending is not None and pending[0] is conn:
+                with self.lock:
+                    self._streams.append(pending[:3])
+            conn.sendall(_package("S", b"\x01"))
+        elif kind == "P":
+            with self.lock:
+                self._streams = [s for s in self._streams if s[0] is not conn]
+            conn.sendall(_package("P", b"\x01"))
+        elif kind == "U" and payload:
+            recipe = self._input_recipes.get(payload[0])
+            if recipe is None or len(payload) - 1 != recipe.fmt.size:
+                raise ValueError(f"data package for unknown recipe {payload[0]} or wrong size")
+            values = recipe.fmt.unpack(payload[1:])
+            flat: dict[str, object] = {}
+            i = 0
+            for name in recipe.names:
+                n = 6 if INPUT_TYPES[name] == _V6 else 3 if INPUT_TYPES[name] == "VECTOR3D" else 1
+                flat[name] = values[i] if n == 1 else values[i : i + n]
+                i += n
+            with self.lock:
+                self.state.inputs.update(flat)
+
+    # -- the controller -----------------------------------------------------------------
+
+    def _command(self) -> None:
+        s = self.state
+        if s.runtime_state != PLAYING:
+            return
+        cmd = int(s.inputs.get("input_int_register_0", 0))  # type: ignore[arg-type]
+        d = [float(s.inputs.get(f"input_double_register_{i}", 0.0)) for i in range(8)]  # type: ignore[arg-type]
+        if cmd == 0:
+            s.busy_command = 0
+            s.int_out[0] = 1
+        elif cmd in REALTIME_COMMANDS:
+            if cmd == CMD_SERVOJ:
+                s.target[:] = d[:6]
+                s.servo_commands += 1
+            s.int_out[0] = 1
+        elif s.busy_command != cmd:
+            s.busy_command = cmd
+            if cmd == CMD_MOVEJ:
+                s.target[:] = d[:6]
+            elif cmd in (CMD_SERVOSTOP, CMD_SPEEDSTOP):
+                s.target[:] = s.q
+            elif cmd == CMD_STOP_SCRIPT:
+                s.runtime_state = STOPPED
+            s.int_out[0] = 2  # done: the client now sends 0
+
+    def _tick(self) -> None:
+        period = 1.0 / self.frequency
+        alpha = 1.0 - np.exp(-period / self.tau)
+        deadline = time.monotonic()
+        while not self.stop.is_set():
+            deadline += period
+            with self.lock:
+                s = self.state
+                self._command()
+                prev = s.q.copy()
+                s.q += alpha * (s.target - s.q)
+                s.qd[:] = (s.q - prev) / period
+                streams = list(self._streams)
+                snapshot = self._values(s)
+            for conn, rid, recipe in streams:
+                try:
+                    conn.sendall(_package("U", recipe.fmt.pack(rid, *self._pack(recipe, snapshot))))
+                except OSError:
+                    with self.lock:
+                        self._streams = [x for x in self._streams if x[0] is not conn]
+            remaining = deadline - time.monotonic()
+            if remaining > 0:
+                time.sleep(remaining)
+
+    def _values(self, s: ControllerState) -> dict[str, object]:
+        running = s.runtime_state == PLAYING
+        v: dict[str, object] = {
+            "timestamp": time.monotonic() - s.t0,
+            "actual_q": tuple(s.q),
+            "actual_qd": tuple(s.qd),
+            "target_q": tuple(s.target),
+            "robot_mode": s.robot_mode,
+            "safety_mode": s.safety_mode,
+            "runtime_state": s.runtime_state,
+            "safety_status_bits": s.safety_status_bits,
+            "robot_status_bits": 1 | (2 if running else 0),
+            "speed_scaling": 1.0,
+            "target_speed_fraction": 1.0,
+            "joint_mode": (253,) * 6,
+        }
+        for i in range(48):
+            v[f"output_int_register_{i}"] = s.int_out[i]
+            v[f"output_double_register_{i}"] = s.double_out[i]
+        return v
+
+    @staticmethod
+    def _pack(recipe: Recipe, values: dict[str, object]) -> list[object]:
+        out: list[object] = []
+        for name in recipe.names:
+            t = OUTPUT_TYPES[name]
+            n = {"VECTOR6D": 6, "VECTOR6INT32": 6, "VECTOR6UINT32": 6, "VECTOR3D": 3}.get(t, 1)
+            default: object = False if t == "BOOL" else 0.0 if "D" in t[-1:] else 0
+            val = values.get(name)
+            if val is None:
+                val = (
+                    (0.0,) * n
+                    if t in ("VECTOR6D", "VECTOR3D")
+                    else (0,) * n
+                    if n > 1
+                    else (0.0 if t == "DOUBLE" else default)
+                )
+            out.extend(val if n > 1 else [val])  # type: ignore[arg-type]
+        return out
+
+    def close(self) -> None:
+        self.stop.set()
+        for srv in self._servers:
+            srv.close()
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    p = sub.add_parser("ur", help="Universal Robots controller (RTDE, script, dashboard)")
+    p.add_argument("--host", default="127.0.0.2")
+    p.add_argument("--frequency", type=float, default=500.0)
+    p.add_argument("--duration", type=float, default=None, help="seconds, then exit")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    emu = URControllerEmulator(args.host, args.frequency)
+    emu.start()
+    t0 = time.monotonic()
+    try:
+        while args.duration is None or time.monotonic() - t0 < args.duration:
+            time.sleep(0.05)
+    except KeyboardInterrupt:
+        pass
+    emu.close()
+    with emu.lock:
+        json.dump(
+            {
+                "servo_commands": emu.state.servo_commands,
+                "final_q": emu.state.q.tolist(),
+                "runtime_state": emu.state.runtime_state,
+            },
+            sys.stdout,
+        )
+    sys.stdout.write("\n")
+    return 0

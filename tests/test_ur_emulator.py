@@ -1,0 +1,118 @@
+"""The unmodified ur-rtde client against our URSim-lite over real TCP (issue 10, in progress)."""
+
+import socket
+import struct
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+_next = [20]
+
+
+def loopback_host() -> str:
+    """A loopback address of its own per emulator: ur-rtde's ports are fixed."""
+    _next[0] += 1
+    return f"127.0.0.{_next[0]}"
+
+
+def start(host: str, duration: float = 20.0) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "emulate",
+            "ur",
+            "--host",
+            host,
+            "--duration",
+            str(duration),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # wait until RTDE listens
+        with socket.socket() as s:
+            if s.connect_ex((host, 30004)) == 0:
+                return proc
+        time.sleep(0.05)
+    proc.kill()
+    raise RuntimeError("emulator did not start")
+
+
+CLIENT = r"""
+import json, sys, numpy as np, rtde_receive, rtde_control
+host = sys.argv[1]
+r = rtde_receive.RTDEReceiveInterface(host)
+c = rtde_control.RTDEControlInterface(host)
+out = {"recv": r.isConnected(), "ctrl": c.isConnected(), "running": c.isProgramRunning(),
+       "q0": r.getActualQ(), "runtime0": r.getRuntimeState()}
+q0 = np.array(out["q0"])
+for i in range(250):
+    t = c.initPeriod()
+    c.servoJ((q0 + [0.2 * i / 250, 0, 0, 0, 0, 0]).tolist(), 0.5, 0.5, 0.002, 0.1, 300)
+    c.waitPeriod(t)
+out["servo_stop"] = c.servoStop()
+out["q_after"] = r.getActualQ()
+out["stop_script"] = c.stopScript()
+import time; time.sleep(0.1)
+out["runtime_after"] = r.getRuntimeState()
+r.disconnect(); c.disconnect()
+print(json.dumps(out))
+"""
+
+
+def run_client(host: str) -> dict:
+    import json
+
+    proc = subprocess.run(
+        [sys.executable, "-c", CLIENT, host], capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow
+def test_unmodified_ur_rtde_client_connects_servos_and_stops():
+    host = loopback_host()
+    emu = start(host)
+    try:
+        out = run_client(host)
+    finally:
+        emu.kill()
+        emu.wait()
+    assert out["recv"] and out["ctrl"] and out["running"]
+    assert out["runtime0"] == 2  # PLAYING once the control script was uploaded
+    np.testing.assert_allclose(out["q0"], [0.0, -1.2, 1.5, -1.8, -1.57, 0.0])
+    assert out["q_after"][0] == pytest.approx(0.2, abs=0.02)  # the plant followed servoJ
+    assert out["runtime_after"] == 1  # stopScript: STOPPED
+
+
+@pytest.mark.slow
+def test_malformed_rtde_packages_do_not_crash_the_emulator():
+    host = loopback_host()
+    emu = start(host)
+    try:
+        for junk in (
+            b"\x00\x01V",
+            b"\x00\x00\x00",
+            b"\xff\xffZ" + b"x" * 50,
+            struct.pack(">HB", 10, ord("O")) + b"\x00" * 7,
+            struct.pack(">HB", 5, ord("I")) + b"\xff\xfe",
+            struct.pack(">HB", 6, ord("U")) + b"\x07abc",
+            bytes(range(256)),
+        ):
+            with socket.create_connection((host, 30004), timeout=2) as s:
+                s.sendall(junk)
+                time.sleep(0.05)
+        out = run_client(host)  # still serves a real client afterwards
+        assert out["recv"] and out["ctrl"] and out["running"]
+        assert emu.poll() is None
+    finally:
+        emu.kill()
+        emu.wait()
