@@ -73,6 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--realtime-priority", type=int, default=None, help="SCHED_FIFO priority (when permitted)"
     )
     daemon.add_argument("--lock-memory", action="store_true", help="mlockall (when permitted)")
+    daemon.add_argument(
+        "--driver-param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a driver parameter of the profile, e.g. host=10.0.0.5",
+    )
     daemon.set_defaults(func=_daemon)
 
     emulate = sub.add_parser("emulate", help="robot-side protocol emulators")

@@ -116,3 +116,124 @@ def test_malformed_rtde_packages_do_not_crash_the_emulator():
     finally:
         emu.kill()
         emu.wait()
+
+
+def run_daemon_over_rtde(faults=()):
+    from dataclasses import replace
+
+    from coachd.daemon.core import Phase
+    from coachd.daemon.profiles import sim_profile
+    from tests.daemon_helpers import core_with_records
+
+    host = loopback_host()
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "emulate",
+            "ur",
+            "--host",
+            host,
+            "--duration",
+            "20",
+            *[a for f in faults for a in ("--fault", f)],
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex((host, 30004)) == 0:
+                    break
+            time.sleep(0.05)
+        setup = replace(sim_profile("ur5-rtde"), driver_params={"host": host})
+        core, records = core_with_records(setup)
+        core.start()
+        core.arm()
+        core.run(5)
+        core.start_rollout()
+        core.run(
+            5000,
+            until=lambda: (
+                (core.rollouts > 0 and core.phase is Phase.ARMED) or core.phase is Phase.FAULT
+            ),
+        )
+        phase = core.phase
+        if phase is Phase.ARMED:
+            core.disarm()
+            core.run(3)
+        core.close()
+    finally:
+        emu.kill()
+        emu.wait()
+    return phase, core, records
+
+
+@pytest.mark.slow
+def test_daemon_executes_a_primitive_on_the_emulated_ur5():
+    from coachd.daemon.core import Phase
+
+    phase, core, records = run_daemon_over_rtde()
+    assert phase is Phase.ARMED, core.gate.latched
+    rec = records[0]
+    assert rec["completed"]
+    assert np.abs(rec["q"] - rec["q_command"]).max() < 0.02  # the plant follows servoJ
+    np.testing.assert_allclose(rec["q"][-1], core.executor.primitive.goal, atol=5e-3)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "kind", "text"),
+    [
+        ("protective_stop@1.5+0.5", "robot_safety", "protective stop"),
+        ("estop@1.5+0.5", "robot_safety", "emergency stop"),
+        ("stopped@1.5", "protocol", "not running"),
+        ("drop@1.5+0.5", "timeout", "no new RTDE data"),
+    ],
+)
+def test_each_ur_fault_is_typed_and_stops_the_arm(fault, kind, text):
+    from coachd.daemon.core import Phase
+    from coachd.drivers.base import Lifecycle
+
+    phase, core, records = run_daemon_over_rtde(faults=(fault,))
+    assert phase is Phase.FAULT
+    first = core.driver.health.faults[0]
+    assert first.kind.value == kind and text in first.message
+    assert core.driver.lifecycle is not Lifecycle.ACTIVE
+    assert records and not records[-1]["completed"]
+
+
+@pytest.mark.slow
+def test_the_rtde_watchdog_stops_the_robot_when_the_daemon_is_killed():
+    import json
+    import signal
+
+    host = loopback_host()
+    emu = start(host, duration=6.0)
+    daemon = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "daemon",
+            "--profile",
+            "ur5-rtde",
+            "--driver-param",
+            f"host={host}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(2.5)  # mid-roll-out
+    daemon.send_signal(signal.SIGKILL)
+    daemon.wait()
+    out, _ = emu.communicate(timeout=30)
+    report = json.loads(out)
+    assert report["watchdog_expired"] is True
+    assert report["runtime_state"] == 1  # STOPPED: the program ended, the arm holds
+    assert report["servo_commands"] > 100

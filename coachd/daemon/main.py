@@ -12,12 +12,13 @@ import json
 import logging
 import signal
 import sys
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from types import FrameType
 
 from coachd.daemon.core import DaemonCore, Phase
 from coachd.daemon.profiles import sim_profile, with_loop
 from coachd.daemon.setup import build_core
+from coachd.errors import ParameterError
 
 log = logging.getLogger("coachd.daemon")
 
@@ -31,8 +32,11 @@ def run_daemon(
     pace: bool = True,
     realtime_priority: int | None = None,
     lock_memory: bool = False,
+    driver_params: dict[str, object] | None = None,
 ) -> dict[str, object]:
     setup = sim_profile(profile, rate=rate, pace=pace)
+    if driver_params:
+        setup = replace(setup, driver_params={**setup.driver_params, **driver_params})
     setup = with_loop(setup, realtime_priority=realtime_priority, lock_memory=lock_memory)
     completed: list[bool] = []
     core = build_core(setup, on_rollout=lambda r: completed.append(r.completed))
@@ -91,6 +95,18 @@ def _stop_to_standstill(core: DaemonCore) -> None:
         core.run(2)
 
 
+def _param(text: str) -> tuple[str, object]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise ParameterError(f"--driver-param {text!r}: use KEY=VALUE")
+    for cast in (int, float):
+        try:
+            return key, cast(value)
+        except ValueError:
+            pass
+    return key, value
+
+
 def main(args: object) -> int:
     result = run_daemon(
         args.profile,  # type: ignore[attr-defined]
@@ -100,6 +116,7 @@ def main(args: object) -> int:
         pace=not args.fast,  # type: ignore[attr-defined]
         realtime_priority=args.realtime_priority,  # type: ignore[attr-defined]
         lock_memory=args.lock_memory,  # type: ignore[attr-defined]
+        driver_params=dict(_param(p) for p in args.driver_param),  # type: ignore[attr-defined]
     )
     json.dump(result, sys.stdout, indent=1)
     sys.stdout.write("\n")

@@ -4,7 +4,8 @@
 * ``sim-iiwa`` — the KUKA LBR iiwa 14, Cartesian DMP through per-cycle IK, 1 kHz;
 * ``sim-ur5`` — the UR5, joint-space DMP, 500 Hz (e-Series RTDE rate);
 * ``iiwa-fri`` — ``sim-iiwa`` on a real KUKA LBR (or ``coachd emulate fri``) over FRI,
-  robot-clocked at the robot's 5 ms send period.
+  robot-clocked at the robot's 5 ms send period;
+* ``ur5-rtde`` — ``sim-ur5`` on a UR controller (or ``coachd emulate ur``) over RTDE.
 """
 
 from __future__ import annotations
@@ -75,7 +76,13 @@ def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> S
             driver="kuka_fri",
             driver_params={"bind": "0.0.0.0", "port": 30200, "version": "1.x"},
         )
-    raise ParameterError(f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5, iiwa-fri")
+    if name == "ur5-rtde":
+        # sim-ur5 on a UR e-Series controller (or ``coachd emulate ur``) over RTDE at 500 Hz
+        base = sim_profile("sim-ur5", rate=rate or 500.0, pace=pace)
+        return replace(base, driver="ur_rtde", driver_params={"host": "127.0.0.1"})
+    raise ParameterError(
+        f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5, iiwa-fri, ur5-rtde"
+    )
 
 
 def with_loop(setup: SimSetup, **changes: object) -> SimSetup:

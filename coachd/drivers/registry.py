@@ -13,6 +13,7 @@ from coachd.errors import ParameterError
 DRIVERS: dict[str, str] = {
     "mujoco": "coachd.drivers.mujoco_sim:MujocoDriver",
     "kuka_fri": "coachd.drivers.kuka_fri.driver:FriDriver",
+    "ur_rtde": "coachd.drivers.ur_rtde:URDriver",
 }
 
 

@@ -152,6 +152,10 @@ class ControllerState:
     t0: float = field(default_factory=time.monotonic)
     busy_command: int = 0  # a non-real-time command being processed
     servo_commands: int = 0
+    moving: bool = False  # a moveJ in progress: "done" once the joints arrive
+    watchdog_period: float | None = None
+    last_kick: float = 0.0
+    watchdog_expired: bool = False
 
 
 class URControllerEmulator:
@@ -161,6 +165,7 @@ class URControllerEmulator:
         frequency: float = 500.0,
         initial_q: tuple[float, ...] = (0.0, -1.2, 1.5, -1.8, -1.57, 0.0),
         tau: float = 0.01,
+        faults: list | None = None,
     ):
         self.host = host
         self.frequency = frequency
@@ -173,6 +178,7 @@ class URControllerEmulator:
         self._input_recipes: dict[int, Recipe] = {}
         self._servers: list[socket.socket] = []
         self.rejected = 0  # malformed packages refused
+        self.faults = faults or []
 
     # -- servers ----------------------------------------------------------------------
 
@@ -307,6 +313,8 @@ class URControllerEmulator:
                 i += n
             with self.lock:
                 self.state.inputs.update(flat)
+                if "input_int_register_0" in flat:  # what rtde_set_watchdog watches
+                    self.state.last_kick = time.monotonic()
 
     # -- the controller -----------------------------------------------------------------
 
@@ -326,13 +334,41 @@ class URControllerEmulator:
             s.int_out[0] = 1
         elif s.busy_command != cmd:
             s.busy_command = cmd
+            done = True
             if cmd == CMD_MOVEJ:
                 s.target[:] = d[:6]
+                s.moving, done = True, False
             elif cmd in (CMD_SERVOSTOP, CMD_SPEEDSTOP):
                 s.target[:] = s.q
+            elif cmd == CMD_SET_WATCHDOG:
+                s.watchdog_period = 1.0 / d[0] if d[0] > 0 else None
+                s.last_kick = time.monotonic()
+            elif cmd == CMD_KICK_WATCHDOG:
+                s.last_kick = time.monotonic()
             elif cmd == CMD_STOP_SCRIPT:
                 s.runtime_state = STOPPED
-            s.int_out[0] = 2  # done: the client now sends 0
+            s.int_out[0] = 2 if done else 0  # done: the client now sends 0
+        elif s.moving and float(np.max(np.abs(s.q - s.target))) < 1e-3:
+            s.moving = False
+            s.int_out[0] = 2
+
+    def _faults(self, t: float) -> None:
+        s = self.state
+        for f in self.faults:
+            if not f.at <= t < f.at + max(f.duration, 1.0 / self.frequency):
+                continue
+            if f.kind == "protective_stop":
+                s.safety_status_bits = 1 << 2
+                s.safety_mode = 3
+            elif f.kind == "estop":
+                s.safety_status_bits = 1 << 7
+                s.safety_mode = 7
+            elif f.kind == "stopped":
+                s.runtime_state = STOPPED
+
+    def _sending(self, t: float) -> bool:
+        """False while a 'drop' fault holds the data packages back."""
+        return not any(f.kind == "drop" and f.at <= t < f.at + f.duration for f in self.faults)
 
     def _tick(self) -> None:
         period = 1.0 / self.frequency
@@ -342,12 +378,25 @@ class URControllerEmulator:
             deadline += period
             with self.lock:
                 s = self.state
+                self._faults(time.monotonic() - s.t0)
                 self._command()
+                if (
+                    s.watchdog_period is not None
+                    and s.runtime_state == PLAYING
+                    and time.monotonic() - s.last_kick > s.watchdog_period
+                ):
+                    # the RTDE watchdog: the client went silent, the program stops
+                    s.runtime_state = STOPPED
+                    s.watchdog_expired = True
+                if s.runtime_state != PLAYING or s.safety_status_bits != 1:
+                    s.target[:] = s.q  # nothing moves the arm without a running program
                 prev = s.q.copy()
                 s.q += alpha * (s.target - s.q)
                 s.qd[:] = (s.q - prev) / period
                 streams = list(self._streams)
                 snapshot = self._values(s)
+            if not self._sending(time.monotonic() - self.state.t0):
+                streams = []
             for conn, rid, recipe in streams:
                 try:
                     conn.sendall(_package("U", recipe.fmt.pack(rid, *self._pack(recipe, snapshot))))
@@ -409,11 +458,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument("--host", default="127.0.0.2")
     p.add_argument("--frequency", type=float, default=500.0)
     p.add_argument("--duration", type=float, default=None, help="seconds, then exit")
+    p.add_argument(
+        "--fault",
+        action="append",
+        default=[],
+        help="kind@t[+duration]: protective_stop, estop, stopped, drop",
+    )
     p.set_defaults(func=main)
 
 
 def main(args: argparse.Namespace) -> int:
-    emu = URControllerEmulator(args.host, args.frequency)
+    from coachd.tools.fri_emulator import FaultSpec
+
+    faults = []
+    for text in args.fault:
+        kind, _, rest = text.partition("@")
+        at, _, dur = rest.partition("+")
+        if kind not in ("protective_stop", "estop", "stopped", "drop"):
+            raise SystemExit(f"unknown fault {kind!r}")
+        faults.append(FaultSpec(kind, float(at), float(dur) if dur else 0.0))
+    emu = URControllerEmulator(args.host, args.frequency, faults=faults)
     emu.start()
     t0 = time.monotonic()
     try:
@@ -428,6 +492,8 @@ def main(args: argparse.Namespace) -> int:
                 "servo_commands": emu.state.servo_commands,
                 "final_q": emu.state.q.tolist(),
                 "runtime_state": emu.state.runtime_state,
+                "rejected": emu.rejected,
+                "watchdog_expired": emu.state.watchdog_expired,
             },
             sys.stdout,
         )
