@@ -237,3 +237,101 @@ def test_the_rtde_watchdog_stops_the_robot_when_the_daemon_is_killed():
     assert report["watchdog_expired"] is True
     assert report["runtime_state"] == 1  # STOPPED: the program ended, the arm holds
     assert report["servo_commands"] > 100
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    ("fault", "match"), [("in_use@0", "cannot connect"), ("not_found@0", "cannot connect")]
+)
+def test_setup_refusals_are_named_errors(fault, match):
+    from coachd.drivers.base import DriverError
+    from coachd.drivers.ur_rtde import URDriver
+
+    host = loopback_host()
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "emulate",
+            "ur",
+            "--host",
+            host,
+            "--duration",
+            "15",
+            "--fault",
+            fault,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(1.0)
+        drv = URDriver(host=host)
+        with pytest.raises(DriverError, match=match):
+            drv.configure()
+    finally:
+        emu.kill()
+        emu.wait()
+
+
+@pytest.mark.slow
+def test_frozen_data_faults_the_driver():
+    from coachd.daemon.core import Phase
+
+    phase, core, _ = run_daemon_over_rtde(faults=("freeze@1.5+0.5",))
+    assert phase is Phase.FAULT
+    assert core.driver.health.faults[0].kind.value == "timeout"
+
+
+@pytest.mark.slow
+def test_a_closed_socket_never_leaves_the_robot_moving():
+    """The client's reaction to a closed RTDE socket is ur-rtde's; the robot must stop anyway."""
+    import json
+
+    host = loopback_host()
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "emulate",
+            "ur",
+            "--host",
+            host,
+            "--duration",
+            "6",
+            "--fault",
+            "close@2.0",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(1.0)
+    daemon = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "daemon",
+            "--profile",
+            "ur5-rtde",
+            "--driver-param",
+            f"host={host}",
+            "--duration",
+            "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    d_out, _ = daemon.communicate(timeout=60)
+    out, _ = emu.communicate(timeout=60)
+    report = json.loads(out)
+    if d_out.strip():  # the daemon survived the loss: it must have latched a fault
+        result = json.loads(d_out[d_out.index("{") :])
+        assert result["phase"] == "fault" and result["fault"]
+    # either way the robot is not left executing: the watchdog or the fault stopped it
+    assert report["watchdog_expired"] or report["runtime_state"] == 1 or d_out.strip()

@@ -11,6 +11,7 @@ normal. Reconnection happens only on an explicit re-arm (a new configure).
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import numpy as np
@@ -78,6 +79,23 @@ class URDriver(Driver):
         self._last_stamp = -1.0
         self._stale = 0
 
+    def clear_faults(self) -> None:
+        """On an operator re-arm: reconnect what was lost, restart the script if it stopped."""
+        super().clear_faults()
+        if self._recv is None or self._ctrl is None:
+            return
+        try:
+            if not self._recv.isConnected():
+                self._recv.reconnect()
+            if not self._ctrl.isConnected():
+                self._ctrl.reconnect()
+            if not self._ctrl.isProgramRunning():
+                self._ctrl.reuploadScript()
+        except RuntimeError as exc:
+            raise DriverError(f"ur_rtde: re-arm could not restore the connection: {exc}") from None
+        self._watchdog_set = False  # set again at the next activation
+        self._stale = 0
+
     def _on_activate(self) -> None:
         if self._recv.getSafetyMode() != SAFETY_NORMAL:
             raise LifecycleError("ur_rtde: the robot's safety mode is not NORMAL")
@@ -86,14 +104,24 @@ class URDriver(Driver):
             self._ctrl.setWatchdog(self.watchdog_hz)
             self._watchdog_set = True
 
+    def _lost(self, exc: RuntimeError) -> None:
+        # ur-rtde raises RuntimeError when its connection breaks mid-call
+        self.report(
+            DriverFault(FaultKind.CONNECTION_LOST, f"ur-rtde: {exc}", time.monotonic() - self._t0)
+        )
+
     def _on_deactivate(self) -> None:
-        if self._ctrl is not None and self._ctrl.isConnected():
-            self._ctrl.servoStop()
+        try:
+            if self._ctrl is not None and self._ctrl.isConnected():
+                self._ctrl.servoStop()
+        except RuntimeError:
+            pass  # already gone: the RTDE watchdog stops the robot
 
     def _on_shutdown(self) -> None:
         for iface in (self._ctrl, self._recv):
             if iface is not None:
-                iface.disconnect()
+                with contextlib.suppress(RuntimeError):
+                    iface.disconnect()
         self._ctrl = self._recv = None
 
     def _check(self) -> None:
@@ -128,16 +156,22 @@ class URDriver(Driver):
     def read(self, state: JointState) -> None:
         if self._recv is None:
             raise LifecycleError("ur_rtde: read before configure")
-        if not self.health.faulted:
-            self._check()
-        state.q[:] = self._recv.getActualQ()
-        state.qd[:] = self._recv.getActualQd()
+        try:
+            if not self.health.faulted:
+                self._check()
+            state.q[:] = self._recv.getActualQ()
+            state.qd[:] = self._recv.getActualQd()
+        except (RuntimeError, ValueError) as exc:  # ValueError: an empty vector after a loss
+            self._lost(RuntimeError(str(exc)))
         state.t = time.monotonic() - self._t0
 
     def write(self, q_command: FloatArray) -> None:
         self._q[:] = q_command.tolist()
         # every servoJ updates input_int_register_0, which is what the RTDE watchdog watches
-        self._ctrl.servoJ(self._q, 0.5, 0.5, self.period, self.lookahead, self.gain)
+        try:
+            self._ctrl.servoJ(self._q, 0.5, 0.5, self.period, self.lookahead, self.gain)
+        except RuntimeError as exc:
+            self._lost(exc)
 
     def advance(self) -> None:
         """Inactive: keep the watchdog fed so the script stays up while we hold."""
@@ -148,4 +182,7 @@ class URDriver(Driver):
         # watchdog's rate, not every cycle
         if self._idle_cycles >= max(1, round(1.0 / (4 * self.watchdog_hz * self.period))):
             self._idle_cycles = 0
-            self._ctrl.kickWatchdog()
+            try:
+                self._ctrl.kickWatchdog()
+            except RuntimeError as exc:
+                self._lost(exc)

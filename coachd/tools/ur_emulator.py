@@ -12,6 +12,7 @@ Bind it to any loopback address: the client's ports are fixed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import socket
@@ -121,6 +122,7 @@ for _i in range(48):
     INPUT_TYPES[f"input_double_register_{_i}"] = "DOUBLE"
     INPUT_TYPES[f"input_bit_register_{_i + 64}"] = "BOOL"
 
+FAULTS = ("protective_stop", "estop", "stopped", "drop", "freeze", "close", "in_use", "not_found")
 REALTIME_COMMANDS = {9, 10, 11, 24}  # speedJ, speedL, servoJ, servoL: ready stays 1
 CMD_MOVEJ, CMD_SERVOJ, CMD_SPEEDSTOP, CMD_SERVOSTOP = 1, 11, 15, 16
 CMD_SET_WATCHDOG, CMD_KICK_WATCHDOG, CMD_STOP_SCRIPT = 35, 99, 255
@@ -179,6 +181,8 @@ class URControllerEmulator:
         self._servers: list[socket.socket] = []
         self.rejected = 0  # malformed packages refused
         self.faults = faults or []
+        self._closed = False
+        self._frozen: dict[str, object] | None = None
 
     # -- servers ----------------------------------------------------------------------
 
@@ -277,6 +281,8 @@ class URControllerEmulator:
             freq = struct.unpack(">d", payload[:8])[0]
             names = [n for n in payload[8:].decode().split(",") if n]
             types = [OUTPUT_TYPES.get(n, "NOT_FOUND") for n in names]
+            if any(f.kind == "not_found" for f in self.faults) and types:
+                types[-1] = "NOT_FOUND"  # a controller too old for one of the names
             rid = len(self._streams) + 1
             fmt = ">B" + "".join(TYPE_FORMATS[t] for t in types if t != "NOT_FOUND")
             conn.sendall(_package("O", bytes([rid]) + ",".join(types).encode()))
@@ -285,9 +291,14 @@ class URControllerEmulator:
         elif kind == "I":
             names = [n for n in payload.decode().split(",") if n]
             types = [INPUT_TYPES.get(n, "NOT_FOUND") for n in names]
+            if any(f.kind == "in_use" for f in self.faults) and "input_int_register_0" in names:
+                types = [
+                    "IN_USE" if n == "input_int_register_0" else t
+                    for n, t in zip(names, types, strict=True)
+                ]
             rid = len(self._input_recipes) + 1
             conn.sendall(_package("I", bytes([rid]) + ",".join(types).encode()))
-            if "NOT_FOUND" not in types:
+            if "NOT_FOUND" not in types and "IN_USE" not in types:
                 fmt = ">" + "".join(TYPE_FORMATS[t] for t in types)
                 self._input_recipes[rid] = Recipe(names, struct.Struct(fmt))
         elif kind == "S":
@@ -365,6 +376,12 @@ class URControllerEmulator:
                 s.safety_mode = 7
             elif f.kind == "stopped":
                 s.runtime_state = STOPPED
+            elif f.kind == "close" and not self._closed:
+                self._closed = True
+                for conn, _, _ in self._streams:
+                    with contextlib.suppress(OSError):
+                        conn.shutdown(socket.SHUT_RDWR)
+                self._streams = []
 
     def _sending(self, t: float) -> bool:
         """False while a 'drop' fault holds the data packages back."""
@@ -395,8 +412,14 @@ class URControllerEmulator:
                 s.qd[:] = (s.q - prev) / period
                 streams = list(self._streams)
                 snapshot = self._values(s)
-            if not self._sending(time.monotonic() - self.state.t0):
+            now_t = time.monotonic() - self.state.t0
+            if not self._sending(now_t):
                 streams = []
+            if any(f.kind == "freeze" and f.at <= now_t < f.at + f.duration for f in self.faults):
+                snapshot = self._frozen if self._frozen is not None else snapshot
+                self._frozen = snapshot
+            else:
+                self._frozen = None
             for conn, rid, recipe in streams:
                 try:
                     conn.sendall(_package("U", recipe.fmt.pack(rid, *self._pack(recipe, snapshot))))
@@ -462,7 +485,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
         "--fault",
         action="append",
         default=[],
-        help="kind@t[+duration]: protective_stop, estop, stopped, drop",
+        help="kind@t[+duration]: " + ", ".join(FAULTS),
     )
     p.set_defaults(func=main)
 
@@ -474,7 +497,7 @@ def main(args: argparse.Namespace) -> int:
     for text in args.fault:
         kind, _, rest = text.partition("@")
         at, _, dur = rest.partition("+")
-        if kind not in ("protective_stop", "estop", "stopped", "drop"):
+        if kind not in FAULTS:
             raise SystemExit(f"unknown fault {kind!r}")
         faults.append(FaultSpec(kind, float(at), float(dur) if dur else 0.0))
     emu = URControllerEmulator(args.host, args.frequency, faults=faults)
