@@ -161,9 +161,9 @@ class URDriver(Driver):
                 self._check()
             state.q[:] = self._recv.getActualQ()
             state.qd[:] = self._recv.getActualQd()
+            state.t = self._recv.getTimestamp()  # the controller's clock: when q was measured
         except (RuntimeError, ValueError) as exc:  # ValueError: an empty vector after a loss
             self._lost(RuntimeError(str(exc)))
-        state.t = time.monotonic() - self._t0
 
     def write(self, q_command: FloatArray) -> None:
         self._q[:] = q_command.tolist()

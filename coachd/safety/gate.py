@@ -40,6 +40,7 @@ class SafetyGate:
         self._have_prev = False
         self._speed = np.zeros(limits.n_joints)
         self._last_target_t = 0.0
+        self._prev_t = 0.0
         self._fid = kinematics.frame_id
         self.limits = limits
 
@@ -57,11 +58,13 @@ class SafetyGate:
         self._flag2 = np.zeros(n, dtype=bool)
         self._q_lo = limits.q_min - limits.window_margin
         self._q_hi = limits.q_max + limits.window_margin
-        self._step_max = limits.v_max * limits.velocity_margin * self.dt  # rad per cycle
+        self._speed_max = limits.v_max * limits.velocity_margin
+        self._step = np.zeros(n)
         self._box = (tuple(limits.workspace_min.tolist()), tuple(limits.workspace_max.tolist()))
 
     def reset(self, q: FloatArray, t: float) -> None:
         self._prev_q[:] = q
+        self._prev_t = t
         self._have_prev = True
         self._last_target_t = t
 
@@ -120,20 +123,27 @@ class SafetyGate:
                 SafetyRule.JOINT_WINDOW,
                 f"measured joint {j} at {measured[j]:.4f} rad is outside its window",
             )
-        if self._have_prev:
+        elapsed = t - self._prev_t
+        if self._have_prev and elapsed > 0:
+            # speed over the time the measurements really lie apart (the robot's clock):
+            # a network driver may deliver two updates in one cycle and none in the next
             np.subtract(measured, self._prev_q, out=self._speed)
             np.abs(self._speed, out=self._speed)
-            np.greater(self._speed, self._step_max, out=self._flag)
+            np.multiply(self._speed_max, elapsed, out=self._step)
+            np.greater(self._speed, self._step, out=self._flag)
             if self._flag.any():
-                j = int(np.argmax(self._speed / self._step_max))
+                j = int(np.argmax(self._speed / self._step))
                 self._prev_q[:] = measured
+                self._prev_t = t
                 return self._fault(
                     t,
                     SafetyRule.VELOCITY,
-                    f"joint {j} moved at {self._speed[j] / self.dt:.3f} rad/s "
+                    f"joint {j} moved at {self._speed[j] / elapsed:.3f} rad/s "
                     f"(limit {lim.v_max[j]:.3f})",
                 )
-        self._prev_q[:] = measured
+        if elapsed > 0 or not self._have_prev:
+            self._prev_q[:] = measured
+            self._prev_t = t
         self._have_prev = True
         pin.framesForwardKinematics(self.kin.model, self.kin.data, command)
         x, y, z = self.kin.data.oMf[self._fid].translation.tolist()

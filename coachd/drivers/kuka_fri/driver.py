@@ -113,7 +113,7 @@ class FriDriver(Driver):
                 fault = DriverFault(
                     FaultKind.TIMEOUT,
                     f"no FRI message for {self._sock.gettimeout():.3f} s",
-                    time.monotonic() - self._t0,
+                    self._now(),
                 )
                 if first:
                     raise DriverError(f"kuka_fri: {fault.message} on port {self.port}") from None
@@ -127,13 +127,13 @@ class FriDriver(Driver):
                     if isinstance(exc, FriWrongMessageId)
                     else FaultKind.DECODE_ERROR
                 )
-                self.report(DriverFault(kind, str(exc), time.monotonic() - self._t0))
+                self.report(DriverFault(kind, str(exc), self._now()))
                 continue  # wait for the next (good) one; the fault is latched
             self._robot = addr
             reply, faults = self.session.on_monitoring(msg)
             self.health.lost_packets = self.session.lost_packets
             for f in faults:
-                self.report(DriverFault(f.kind, f.message, time.monotonic() - self._t0))
+                self.report(DriverFault(f.kind, f.message, self._now()))
             if not self.session.fresh:
                 continue  # a duplicate or stale packet: not a new cycle
             self._pending = reply
@@ -144,7 +144,12 @@ class FriDriver(Driver):
             state.qd /= self.period
         self._prev_q[:] = state.q
         self._have_prev = True
-        state.t = time.monotonic() - self._t0
+        state.t = self._now()
+
+    def _now(self) -> float:
+        """The robot's clock when it stamps its messages, else our receive time."""
+        stamp = self.session.timestamp
+        return stamp if stamp is not None else time.monotonic() - self._t0
 
     def read(self, state: JointState) -> None:
         if self._sock is None:

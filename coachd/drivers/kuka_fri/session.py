@@ -52,6 +52,7 @@ class FriSession:
         self.ipo = np.zeros(n_joints)
         self.receive_multiplier = 1
         self.fresh = False  # the last message was a new cycle (not a duplicate or stale)
+        self.timestamp: float | None = None  # the robot's clock, seconds
         self.duplicates = 0
         self.stale = 0
 
@@ -76,6 +77,8 @@ class FriSession:
         previous = self.state
         self.state = msg.session_state
         self.quality = msg.quality
+        if msg.timestamp is not None:
+            self.timestamp = msg.timestamp[0] + msg.timestamp[1] * 1e-9
         if msg.measured_q is not None and msg.measured_q.size == self.n_joints:
             self.measured[:] = msg.measured_q
         if msg.ipo_q is not None and msg.ipo_q.size == self.n_joints:
