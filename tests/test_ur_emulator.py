@@ -335,3 +335,14 @@ def test_a_closed_socket_never_leaves_the_robot_moving():
         assert result["phase"] == "fault" and result["fault"]
     # either way the robot is not left executing: the watchdog or the fault stopped it
     assert report["watchdog_expired"] or report["runtime_state"] == 1 or d_out.strip()
+
+
+@pytest.mark.slow
+def test_delayed_packages_are_survived_or_faulted_never_ignored():
+    from coachd.daemon.core import Phase
+
+    phase, core, records = run_daemon_over_rtde(faults=("delay@1.5+0.3",))
+    if phase is Phase.FAULT:  # late data is a fault of its own kind …
+        assert core.driver.health.faults[0].kind.value in ("timeout", "robot_safety")
+    else:  # … or, if within limits, the roll-out completes
+        assert records[-1]["completed"]

@@ -122,9 +122,19 @@ for _i in range(48):
     INPUT_TYPES[f"input_double_register_{_i}"] = "DOUBLE"
     INPUT_TYPES[f"input_bit_register_{_i + 64}"] = "BOOL"
 
-FAULTS = ("protective_stop", "estop", "stopped", "drop", "freeze", "close", "in_use", "not_found")
+FAULTS = (
+    "protective_stop",
+    "estop",
+    "stopped",
+    "drop",
+    "delay",
+    "freeze",
+    "close",
+    "in_use",
+    "not_found",
+)
 REALTIME_COMMANDS = {9, 10, 11, 24}  # speedJ, speedL, servoJ, servoL: ready stays 1
-CMD_MOVEJ, CMD_SERVOJ, CMD_SPEEDSTOP, CMD_SERVOSTOP = 1, 11, 15, 16
+CMD_MOVEJ, CMD_SPEEDJ, CMD_SERVOJ, CMD_SPEEDSTOP, CMD_SERVOSTOP = 1, 9, 11, 15, 16
 CMD_SET_WATCHDOG, CMD_KICK_WATCHDOG, CMD_STOP_SCRIPT = 35, 99, 255
 PLAYING, STOPPED = 2, 1
 
@@ -342,6 +352,8 @@ class URControllerEmulator:
             if cmd == CMD_SERVOJ:
                 s.target[:] = d[:6]
                 s.servo_commands += 1
+            elif cmd == CMD_SPEEDJ:  # joint speeds: integrate the target
+                s.target += np.asarray(d[:6]) / self.frequency
             s.int_out[0] = 1
         elif s.busy_command != cmd:
             s.busy_command = cmd
@@ -415,6 +427,8 @@ class URControllerEmulator:
             now_t = time.monotonic() - self.state.t0
             if not self._sending(now_t):
                 streams = []
+            if any(f.kind == "delay" and f.at <= now_t < f.at + f.duration for f in self.faults):
+                time.sleep(3 * period)  # each package leaves three periods late
             if any(f.kind == "freeze" and f.at <= now_t < f.at + f.duration for f in self.faults):
                 snapshot = self._frozen if self._frozen is not None else snapshot
                 self._frozen = snapshot
