@@ -346,3 +346,64 @@ def test_delayed_packages_are_survived_or_faulted_never_ignored():
         assert core.driver.health.faults[0].kind.value in ("timeout", "robot_safety")
     else:  # … or, if within limits, the roll-out completes
         assert records[-1]["completed"]
+
+
+@pytest.mark.slow
+def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
+    from dataclasses import replace
+
+    from coachd.daemon.core import Phase
+    from coachd.daemon.profiles import sim_profile
+    from tests.daemon_helpers import core_with_records
+
+    host = loopback_host()
+    emu = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "coachd.cli",
+            "emulate",
+            "ur",
+            "--host",
+            host,
+            "--duration",
+            "20",
+            "--fault",
+            "stopped@1.5",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        time.sleep(1.0)
+        core, records = core_with_records(
+            replace(sim_profile("ur5-rtde"), driver_params={"host": host})
+        )
+        core.start()
+        core.arm()
+        core.run(5)
+        core.start_rollout()
+        core.run(5000, until=lambda: core.phase is Phase.FAULT)
+        assert core.phase is Phase.FAULT  # the script stopped under us
+        core.rearm()
+        core.run(5)
+        assert core.phase is Phase.DISARMED  # a re-arm never moves by itself
+        core.arm()
+        core.run(5)
+        core.start_rollout()
+        n = core.rollouts
+        core.run(
+            5000,
+            until=lambda: (
+                (core.rollouts > n and core.phase is Phase.ARMED) or core.phase is Phase.FAULT
+            ),
+        )
+        assert core.phase is Phase.ARMED, core.gate.latched
+        assert records[-1]["completed"]
+        core.disarm()
+        core.run(3)
+        core.close()
+    finally:
+        emu.kill()
+        emu.wait()
