@@ -7,6 +7,7 @@ the same :class:`~coachd.learning.hybrid.HybridLearner` and
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -124,7 +125,7 @@ def run_viapoint(
         teacher = None
     elif teacher is None:
         cfg = settings.teacher
-        teacher = ViaPointTeacher(TeacherConfig(**{**cfg.__dict__, "seed": seed + 10_000}))
+        teacher = ViaPointTeacher(dataclasses.replace(cfg, seed=seed + 10_000))
 
     t0 = time.perf_counter()
     weights = primitive.weights
