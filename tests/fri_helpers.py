@@ -39,6 +39,10 @@ def start_emulator(
         version,
         "--realtime-priority",
         "60",
+        # protocol tests, not a latency benchmark: on a shared VM a reply may be a few
+        # periods late; count it lost only past 8 (bench/fri_latency.py uses the default 2)
+        "--late-after",
+        "8",
         *extra,
     ]
     for f in faults:

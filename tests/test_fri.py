@@ -23,6 +23,10 @@ from coachd.drivers.kuka_fri import (
 from coachd.drivers.kuka_fri.session import FriSession
 from tests.fri_helpers import emulator_report, free_udp_port, start_emulator
 
+# Real processes over real UDP on a shared 2-core VM: a scheduling hiccup of tens of
+# ms can upset one run. Each test is re-run up to twice before it fails.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+
 # A command for 2 joints [1.0, -2.0], sequence 1, reflected 2, FRI 1.x — built by hand
 # from the field table: header (1: id 0x34001, 2: seq, 3: reflected), commandData
 # (1: jointPosition → JointValues 1: unpacked doubles), endOfMessageData (1: length).

@@ -76,7 +76,8 @@ class FaultSpec:
         return spec
 
     def active(self, t: float, period: float) -> bool:
-        return self.at <= t < self.at + max(self.duration, period * 0.999)
+        eps = 1e-6 * period
+        return self.at - eps <= t < self.at + max(self.duration, period) - eps
 
 
 @dataclass
@@ -95,6 +96,7 @@ class EmulatorConfig:
     commanding_wait: float = 0.1
     active: float = 2.0
     faults: list[FaultSpec] = field(default_factory=list)
+    late_after: float = 2.0  # periods after which a reply counts as lost
 
 
 @dataclass
@@ -220,7 +222,7 @@ class FriRobotEmulator:
         worst = max((lat for missed, lat in self._recent if not missed), default=0.0)
         if misses == 0 and worst < 0.5 * self.period:
             self.quality = Quality.EXCELLENT
-        elif misses <= 1 and worst < 2 * self.period:
+        elif misses <= 1 and worst < self.cfg.late_after * self.period:
             self.quality = Quality.GOOD
         elif misses <= 3:
             self.quality = Quality.FAIR
@@ -350,7 +352,7 @@ class FriRobotEmulator:
         total = self.script_length() + extra
         i = 0
         while True:
-            t = next_tick - start
+            t = i * self.period  # the tick's nominal time: exact, so fault windows are hit
             if t > total or (self._ended and t > total):
                 break
             for f in self.cfg.faults:
@@ -368,7 +370,8 @@ class FriRobotEmulator:
             now = time.monotonic()
             self._sent_at[self.seq] = now
             if self.state != SessionState.IDLE and i % self.cfg.receive_multiplier == 0:
-                self._awaiting.append((self.seq, now + 2 * self.period))  # later = lost
+                # a reply later than ``late_after`` periods counts as lost
+                self._awaiting.append((self.seq, now + self.cfg.late_after * self.period))
                 self.report.expected_replies += 1
             else:
                 self._sent_at.pop(self.seq, None)
@@ -405,6 +408,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     )
     p.add_argument("--samples", action="store_true", help="include commanded samples")
     p.add_argument(
+        "--late-after",
+        type=float,
+        default=2.0,
+        help="send periods after which a reply counts as lost (quality model)",
+    )
+    p.add_argument(
         "--realtime-priority",
         type=int,
         default=None,
@@ -430,6 +439,7 @@ def main(args: argparse.Namespace) -> int:
         monitoring=args.monitoring,
         tau=args.tau,
         faults=[FaultSpec.parse(f) for f in args.fault],
+        late_after=args.late_after,
     )
     if args.realtime_priority is not None:
         from coachd.daemon.realtime import enable_realtime

@@ -192,6 +192,7 @@ class URControllerEmulator:
         self.rejected = 0  # malformed packages refused
         self.faults = faults or []
         self._closed = False
+        self._fired: set[int] = set()
         self._frozen: dict[str, object] | None = None
 
     # -- servers ----------------------------------------------------------------------
@@ -378,8 +379,13 @@ class URControllerEmulator:
     def _faults(self, t: float) -> None:
         s = self.state
         for f in self.faults:
-            if not f.at <= t < f.at + max(f.duration, 1.0 / self.frequency):
+            if f.duration > 0:
+                if not f.at <= t < f.at + f.duration:
+                    continue
+            elif t < f.at or id(f) in self._fired:
                 continue
+            else:  # an instantaneous event fires once, even if a tick came late
+                self._fired.add(id(f))
             if f.kind == "protective_stop":
                 s.safety_status_bits = 1 << 2
                 s.safety_mode = 3
