@@ -15,11 +15,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
+
+from coachd.tools.ur_emulator import wait_until_listening
 
 OUT = Path(__file__).resolve().parent / "results" / "ur"
 HOST = "127.0.0.90"
@@ -55,13 +55,8 @@ print(json.dumps({"to_target_us": to_target, "to_motion_us": to_motion, "probes"
 
 
 def _wait_for(host: str) -> None:
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex((host, 30004)) == 0:
-                return
-        time.sleep(0.05)
-    raise SystemExit("the UR emulator did not start")
+    if not wait_until_listening(host):
+        raise SystemExit("the UR emulator did not start")
 
 
 def _emulator(seconds: float) -> subprocess.Popen:

@@ -9,6 +9,8 @@ import time
 import numpy as np
 import pytest
 
+from coachd.tools.ur_emulator import wait_until_listening
+
 # Real processes over real sockets on a shared 2-core VM: a scheduling hiccup of
 # tens of ms can upset one run. Each test is re-run up to twice before it fails.
 pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
@@ -39,12 +41,8 @@ def start(host: str, duration: float = 20.0) -> subprocess.Popen:
         stderr=subprocess.PIPE,
         text=True,
     )
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline:  # wait until RTDE listens
-        with socket.socket() as s:
-            if s.connect_ex((host, 30004)) == 0:
-                return proc
-        time.sleep(0.05)
+    if wait_until_listening(host):
+        return proc
     proc.kill()
     raise RuntimeError("emulator did not start")
 
@@ -148,12 +146,7 @@ def run_daemon_over_rtde(faults=()):
         text=True,
     )
     try:
-        deadline = time.monotonic() + 10
-        while time.monotonic() < deadline:
-            with socket.socket() as s:
-                if s.connect_ex((host, 30004)) == 0:
-                    break
-            time.sleep(0.05)
+        assert wait_until_listening(host)
         setup = replace(sim_profile("ur5-rtde"), driver_params={"host": host})
         # these tests are about the driver's faults; a shared VM's scheduling hiccups
         # must not latch DEADLINE first (that latch has its own test)

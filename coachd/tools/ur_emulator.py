@@ -496,6 +496,17 @@ class URControllerEmulator:
             srv.close()
 
 
+def wait_until_listening(host: str, port: int = 30004, timeout: float = 10.0) -> bool:
+    """True once something accepts TCP connections on host:port (an emulator started)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex((host, port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     p = sub.add_parser("ur", help="Universal Robots controller (RTDE, script, dashboard)")
     p.add_argument("--host", default="127.0.0.2")
