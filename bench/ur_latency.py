@@ -19,7 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from coachd.tools.ur_emulator import wait_until_listening
+from coachd.tools.ur_emulator import spawn
 
 OUT = Path(__file__).resolve().parent / "results" / "ur"
 HOST = "127.0.0.90"
@@ -54,34 +54,8 @@ print(json.dumps({"to_target_us": to_target, "to_motion_us": to_motion, "probes"
 """
 
 
-def _wait_for(host: str) -> None:
-    if not wait_until_listening(host):
-        raise SystemExit("the UR emulator did not start")
-
-
-def _emulator(seconds: float) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            HOST,
-            "--duration",
-            str(seconds),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    _wait_for(HOST)
-    return proc
-
-
 def loop_stats(seconds: float) -> dict:
-    emu = _emulator(seconds + 10)
+    emu = spawn(HOST, seconds + 10)
     proc = subprocess.run(
         [
             sys.executable,
@@ -110,7 +84,7 @@ def loop_stats(seconds: float) -> dict:
 def latency(n: int) -> dict:
     import numpy as np
 
-    emu = _emulator(n * 0.02 + 20)
+    emu = spawn(HOST, n * 0.02 + 20)
     proc = subprocess.run(
         [sys.executable, "-c", PROBE, HOST, str(n)],
         capture_output=True,

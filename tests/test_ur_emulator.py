@@ -9,7 +9,7 @@ import time
 import numpy as np
 import pytest
 
-from coachd.tools.ur_emulator import wait_until_listening
+from coachd.tools.ur_emulator import spawn
 
 # Real processes over real sockets on a shared 2-core VM: a scheduling hiccup of
 # tens of ms can upset one run. Each test is re-run up to twice before it fails.
@@ -25,26 +25,7 @@ def loopback_host() -> str:
 
 
 def start(host: str, duration: float = 20.0) -> subprocess.Popen:
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            host,
-            "--duration",
-            str(duration),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    if wait_until_listening(host):
-        return proc
-    proc.kill()
-    raise RuntimeError("emulator did not start")
+    return spawn(host, duration)
 
 
 CLIENT = r"""
@@ -128,25 +109,8 @@ def run_daemon_over_rtde(faults=()):
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
-    emu = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            host,
-            "--duration",
-            "20",
-            *[a for f in faults for a in ("--fault", f)],
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    emu = spawn(host, 20, tuple(faults))
     try:
-        assert wait_until_listening(host)
         setup = replace(sim_profile("ur5-rtde"), driver_params={"host": host})
         # these tests are about the driver's faults; a shared VM's scheduling hiccups
         # must not latch DEADLINE first (that latch has its own test)
@@ -248,24 +212,7 @@ def test_setup_refusals_are_named_errors(fault, match):
     from coachd.drivers.ur_rtde import URDriver
 
     host = loopback_host()
-    emu = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            host,
-            "--duration",
-            "15",
-            "--fault",
-            fault,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    emu = spawn(host, 15, (fault,))
     try:
         time.sleep(1.0)
         drv = URDriver(host=host)
@@ -291,24 +238,7 @@ def test_a_closed_socket_never_leaves_the_robot_moving():
     import json
 
     host = loopback_host()
-    emu = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            host,
-            "--duration",
-            "6",
-            "--fault",
-            "close@2.0",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    emu = spawn(host, 6, ("close@2.0",))
     time.sleep(1.0)
     daemon = subprocess.Popen(
         [
@@ -357,24 +287,7 @@ def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
-    emu = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "emulate",
-            "ur",
-            "--host",
-            host,
-            "--duration",
-            "20",
-            "--fault",
-            "stopped@1.5",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    emu = spawn(host, 20, ("stopped@1.5",))
     try:
         time.sleep(1.0)
         core, records = core_with_records(

@@ -17,6 +17,7 @@ import json
 import logging
 import socket
 import struct
+import subprocess
 import sys
 import threading
 import time
@@ -505,6 +506,33 @@ def wait_until_listening(host: str, port: int = 30004, timeout: float = 10.0) ->
                 return True
         time.sleep(0.05)
     return False
+
+
+def spawn(host: str, duration: float, faults: tuple[str, ...] = ()) -> subprocess.Popen[str]:
+    """Start ``coachd emulate ur`` in its own process and wait until RTDE listens.
+
+    Its own process because ur-rtde's constructors hold the GIL while they
+    connect: an emulator thread in the client's process would never answer.
+    """
+    cmd = [
+        sys.executable,
+        "-m",
+        "coachd.cli",
+        "emulate",
+        "ur",
+        "--host",
+        host,
+        "--duration",
+        str(duration),
+    ]
+    for f in faults:
+        cmd += ["--fault", f]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    if not wait_until_listening(host):
+        proc.kill()
+        proc.wait()
+        raise RuntimeError(f"the UR emulator did not start on {host}")
+    return proc
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
