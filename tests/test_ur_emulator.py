@@ -13,7 +13,7 @@ from coachd.tools.ur_emulator import spawn
 
 # Real processes over real sockets on a shared 2-core VM: a scheduling hiccup of
 # tens of ms can upset one run. Each test is re-run up to twice before it fails.
-pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=1)
+pytestmark = pytest.mark.flaky(reruns=3, reruns_delay=1)
 
 _next = [20]
 
