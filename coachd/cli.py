@@ -12,14 +12,36 @@ from coachd.errors import CoachdError
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from coachd.learning.demo import run_demo
+    if args.in_process:
+        from coachd.learning.demo import run_demo
 
-    result = run_demo(
-        Path(args.out), n_dofs=args.dofs, n_rollouts=args.rollouts, n_runs=args.runs, seed=args.seed
+        result = run_demo(
+            Path(args.out),
+            n_dofs=args.dofs,
+            n_rollouts=args.rollouts or 150,
+            n_runs=args.runs,
+            seed=args.seed,
+        )
+        print(result.table)
+        print(f"plot: {result.plot}\ndata: {result.data}")
+        return 0
+    from coachd.launch.demo import DemoOptions, format_summary, run_system_demo
+
+    summary = run_system_demo(
+        DemoOptions(
+            Path(args.out),
+            rollouts=args.rollouts or 40,
+            seed=args.seed,
+            method=args.method,
+            endpoint=args.bus or "",
+        )
     )
-    print(result.table)
-    print(f"plot: {result.plot}\ndata: {result.data}")
-    return 0
+    print(format_summary(summary))
+    print(f"run folder: {args.out}")
+    if summary["fault"]:
+        print(f"the daemon faulted: {summary['fault']}", file=sys.stderr)
+        return 3
+    return 130 if summary["interrupted"] else 0
 
 
 def _daemon(args: argparse.Namespace) -> int:
@@ -29,6 +51,36 @@ def _daemon(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
     return daemon_main(args)
+
+
+def _logging(level: int = 20) -> None:
+    import logging
+
+    logging.basicConfig(level=level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+
+def _learner(args: argparse.Namespace) -> int:
+    from coachd.learner.main import main as learner_main
+
+    _logging()
+    return learner_main(args)
+
+
+def _advise(args: argparse.Namespace) -> int:
+    import importlib
+
+    _logging(30)
+    module = importlib.import_module(f"coachd.tools.{args.module}")
+    return int(module.main(args))
+
+
+def _bus_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--bus",
+        default=None,
+        metavar="ENDPOINT",
+        help="the daemon's Zenoh endpoint (default $COACHD_BUS or tcp/127.0.0.1:17447)",
+    )
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -54,13 +106,18 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser(
         "demo",
-        help="learn the via-point task with the hybrid scheme and a simulated teacher",
+        help="the whole system: daemon, learner and simulated teacher learn the via-point task",
     )
-    demo.add_argument("--dofs", type=int, default=2, help="planar arm DoF (1 = moving point)")
-    demo.add_argument("--rollouts", type=int, default=150)
-    demo.add_argument("--runs", type=int, default=5, help="independent seeded runs per method")
+    demo.add_argument("--rollouts", type=int, default=None, help="default 40 (150 in-process)")
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--out", default="runs/demo", help="folder for the plot and JSON")
+    demo.add_argument("--method", choices=("hybrid", "ps", "coach"), default="hybrid")
+    demo.add_argument("--out", default="runs/demo", help="run folder")
+    _bus_args(demo)
+    demo.add_argument(
+        "--in-process", action="store_true", help="the one-process learning curves instead"
+    )
+    demo.add_argument("--dofs", type=int, default=2, help="in-process: planar arm DoF")
+    demo.add_argument("--runs", type=int, default=5, help="in-process: seeded runs per method")
     demo.set_defaults(func=_demo)
 
     daemon = sub.add_parser("daemon", help="run the control daemon (MuJoCo sim profiles)")
@@ -80,7 +137,33 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a driver parameter of the profile, e.g. host=10.0.0.5",
     )
+    daemon.add_argument(
+        "--mode",
+        choices=("serve", "auto", "repeat"),
+        default="serve",
+        help="serve: operator commands; auto: run the learner's plans; repeat: no learner",
+    )
+    _bus_args(daemon)
+    daemon.add_argument("--no-bus", action="store_true", help="run without Zenoh (benchmarks)")
     daemon.set_defaults(func=_daemon)
+
+    learner = sub.add_parser("learner", help="run the learner process (COACH / PS / hybrid)")
+    learner.add_argument("--profile", default="sim")
+    learner.add_argument("--method", choices=("hybrid", "ps", "coach"), default="hybrid")
+    learner.add_argument("--seed", type=int, default=0)
+    learner.add_argument("--checkpoint", default=None, help="checkpoint file (resumed if present)")
+    learner.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")
+    _bus_args(learner)
+    learner.set_defaults(func=_learner)
+
+    advise = sub.add_parser("advise", help="advice clients: teacher, keyboard, gamepad, voice")
+    clients = advise.add_subparsers(dest="client", required=True)
+    teacher = clients.add_parser("teacher", help="the simulated teacher over the bus")
+    teacher.add_argument("--profile", default="sim")
+    teacher.add_argument("--seed", type=int, default=0)
+    teacher.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    _bus_args(teacher)
+    teacher.set_defaults(func=_advise, module="teacher")
 
     emulate = sub.add_parser("emulate", help="robot-side protocol emulators")
     emulators = emulate.add_subparsers(dest="emulator", required=True)

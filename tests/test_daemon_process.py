@@ -20,7 +20,7 @@ def _result(stdout: str) -> dict:
 def test_daemon_runs_rollouts_in_real_time_and_exits_disarmed():
     t0 = time.monotonic()
     proc = subprocess.run(
-        [EXE, "daemon", "--profile", "sim", "--rollouts", "2"],
+        [EXE, "daemon", "--mode", "repeat", "--no-bus", "--profile", "sim", "--rollouts", "2"],
         capture_output=True,
         text=True,
         timeout=60,
@@ -38,7 +38,7 @@ def test_daemon_runs_rollouts_in_real_time_and_exits_disarmed():
 @pytest.mark.slow
 def test_sigterm_stops_to_standstill_and_disarms():
     proc = subprocess.Popen(
-        [EXE, "daemon", "--profile", "sim-ur5"],
+        [EXE, "daemon", "--mode", "repeat", "--no-bus", "--profile", "sim-ur5"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -54,7 +54,18 @@ def test_sigterm_stops_to_standstill_and_disarms():
 
 def test_fast_mode_and_unknown_profile():
     proc = subprocess.run(
-        [EXE, "daemon", "--profile", "sim-iiwa", "--rollouts", "1", "--fast"],
+        [
+            EXE,
+            "daemon",
+            "--mode",
+            "repeat",
+            "--no-bus",
+            "--profile",
+            "sim-iiwa",
+            "--rollouts",
+            "1",
+            "--fast",
+        ],
         capture_output=True,
         text=True,
         timeout=60,
@@ -62,6 +73,9 @@ def test_fast_mode_and_unknown_profile():
     assert proc.returncode == 0, proc.stderr
     assert _result(proc.stdout)["completed"] == 1
     bad = subprocess.run(
-        [EXE, "daemon", "--profile", "nope"], capture_output=True, text=True, timeout=60
+        [EXE, "daemon", "--mode", "repeat", "--no-bus", "--profile", "nope"],
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert bad.returncode == 2 and "unknown profile 'nope'" in bad.stderr

@@ -112,6 +112,7 @@ class DaemonCore:
         self.refusal: str | None = None  # why the last request was refused
         self._stamps = np.zeros(5, dtype=np.int64)  # end of read, executor, filter, gate, write
         self.time = 0.0
+        self.execution_start = 0.0  # robot time the current (or last) roll-out began executing
 
     # -- operator API (queued, applied at the next cycle boundary) -------------
 
@@ -347,6 +348,7 @@ class DaemonCore:
 
     def _begin_execution(self) -> None:
         self.executor.start()
+        self.execution_start = self.time
         self._record.reset(self.rollouts)
         self.phase = Phase.EXECUTING
         self.gate.target_refreshed(self.time)

@@ -1,9 +1,17 @@
 """``coachd daemon``: the control daemon as a process.
 
-Runs the roll-out state machine on the chosen set-up: arms, executes the
-current policy roll-out after roll-out (the learner and the bus attach in
-their own issues), and on SIGINT/SIGTERM stops to standstill, disarms and
-prints the timing summary as JSON.
+Serves the bus (state, events, roll-out records; commands and policy
+versions in) from the control loop itself, and runs the roll-out state
+machine in one of three modes:
+
+* ``serve`` (default) — the operator arms and starts roll-outs by command;
+* ``auto`` — arm when the robot allows it and start a roll-out whenever the
+  learner queued a new plan (the demo and unattended experiments);
+* ``repeat`` — no learner: run the current policy roll-out after roll-out.
+
+On SIGINT/SIGTERM it stops to standstill, disarms and prints the timing
+summary as JSON. The Zenoh session is opened before the switch to
+real-time scheduling (its threads must not inherit SCHED_FIFO).
 """
 
 from __future__ import annotations
@@ -15,10 +23,14 @@ import sys
 from dataclasses import asdict, replace
 from types import FrameType
 
+from coachd.bus.session import BusConfig, open_bus
+from coachd.daemon.bus_link import BusLink
 from coachd.daemon.core import DaemonCore, Phase
 from coachd.daemon.profiles import sim_profile, with_loop
-from coachd.daemon.setup import build_core
+from coachd.daemon.setup import build_core, bus_dims
 from coachd.errors import ParameterError
+
+MODES = ("serve", "auto", "repeat")
 
 log = logging.getLogger("coachd.daemon")
 
@@ -33,13 +45,26 @@ def run_daemon(
     realtime_priority: int | None = None,
     lock_memory: bool = False,
     driver_params: dict[str, object] | None = None,
+    bus: BusConfig | None = None,
+    mode: str = "repeat",
 ) -> dict[str, object]:
+    if mode not in MODES:
+        raise ParameterError(f"mode {mode!r}: use one of {MODES}")
     setup = sim_profile(profile, rate=rate, pace=pace)
     if driver_params:
         setup = replace(setup, driver_params={**setup.driver_params, **driver_params})
     setup = with_loop(setup, realtime_priority=realtime_priority, lock_memory=lock_memory)
     completed: list[bool] = []
-    core = build_core(setup, on_rollout=lambda r: completed.append(r.completed))
+    core = build_core(setup)
+    link = None
+    session = None
+    if bus is not None:
+        session = open_bus(bus, "daemon", bus_dims(setup))  # before real-time scheduling
+        link = BusLink(session, core, auto=mode == "auto")
+        forward = core.on_rollout
+        core.on_rollout = lambda r: (completed.append(r.completed), forward(r))  # type: ignore[misc]
+    else:
+        core.on_rollout = lambda r: completed.append(r.completed)
     stop = {"requested": False}
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
@@ -48,7 +73,8 @@ def run_daemon(
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     notes = core.start()
     try:
-        core.arm()
+        if mode != "serve":
+            core.arm()
         cycles_left = None if duration is None else round(duration / setup.loop.period)
         while not stop["requested"]:
             if rollouts is not None and core.rollouts >= rollouts:
@@ -57,21 +83,29 @@ def run_daemon(
                 if cycles_left <= 0:
                     break
                 cycles_left -= 1
-            if core.phase is Phase.ARMED and core.settled:
-                core.start_rollout()
-            elif core.phase is Phase.DISARMED and core.settled and core.stats.cycles % 100 == 0:
-                core.arm()  # a robot-side session may only now allow commanding
-            if core.phase is Phase.FAULT:
-                break
+            if link is not None:
+                link.poll()
+            if mode == "repeat":
+                if core.phase is Phase.ARMED and core.settled:
+                    core.start_rollout()
+                elif core.phase is Phase.DISARMED and core.settled and core.stats.cycles % 100 == 0:
+                    core.arm()  # a robot-side session may only now allow commanding
+                if core.phase is Phase.FAULT:
+                    break
             core.cycle()
-        _stop_to_standstill(core)
+            if link is not None:
+                link.publish()
+        _stop_to_standstill(core, link)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
         core.close()
+        if session is not None:
+            session.close()
     timing = core.timing()
     return {
         "profile": profile,
+        "mode": mode,
         "rate_hz": 1.0 / setup.loop.period,
         "rollouts": core.rollouts,
         "completed": sum(completed),
@@ -79,20 +113,28 @@ def run_daemon(
         "fault": None if core.gate.latched is None else core.gate.latched.detail,
         "realtime": notes,
         "timing": asdict(timing),
+        "bus_io": None if link is None else link.io_summary(),
     }
 
 
-def _stop_to_standstill(core: DaemonCore) -> None:
+def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> None:
     """A controlled stop: ramp down with Ruckig, then stop commanding."""
     if core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING):
         core.stop()
-    core.run(
-        round(5.0 / core.config.period),
-        until=lambda: core.phase in (Phase.ARMED, Phase.FAULT, Phase.DISARMED) and core.settled,
-    )
+
+    def cycle() -> None:
+        core.cycle()
+        if link is not None:
+            link.publish()
+
+    for _ in range(round(5.0 / core.config.period)):
+        if core.phase in (Phase.ARMED, Phase.FAULT, Phase.DISARMED) and core.settled:
+            break
+        cycle()
     if core.phase is Phase.ARMED:
         core.disarm()
-        core.run(2)
+        cycle()
+        cycle()
 
 
 def _param(text: str) -> tuple[str, object]:
@@ -117,6 +159,8 @@ def main(args: object) -> int:
         realtime_priority=args.realtime_priority,  # type: ignore[attr-defined]
         lock_memory=args.lock_memory,  # type: ignore[attr-defined]
         driver_params=dict(_param(p) for p in args.driver_param),  # type: ignore[attr-defined]
+        bus=None if args.no_bus else BusConfig(endpoint=args.bus or ""),  # type: ignore[attr-defined]
+        mode=args.mode,  # type: ignore[attr-defined]
     )
     json.dump(result, sys.stdout, indent=1)
     sys.stdout.write("\n")

@@ -75,7 +75,14 @@ class MotionFilter:
         try:
             result = self._otg.update(self._inp, self._out)
         except RuckigError as exc:
-            raise MotionFilterError(f"Ruckig rejected its input: {exc}") from exc
+            # at rest on the target, round-off residues (~1e-16 rad/s) can make Ruckig's
+            # time synchronisation fail: snap them to zero and try once more
+            if not self._snap_residues():
+                raise MotionFilterError(f"Ruckig rejected its input: {exc}") from exc
+            try:
+                result = self._otg.update(self._inp, self._out)
+            except RuckigError as exc2:
+                raise MotionFilterError(f"Ruckig rejected its input: {exc2}") from exc2
         if result not in (Result.Working, Result.Finished):
             raise MotionFilterError(f"Ruckig update failed: {result}")
         self._out.pass_to_input(self._inp)
@@ -83,6 +90,16 @@ class MotionFilter:
         self.velocity[:] = self._out.new_velocity
         self.acceleration[:] = self._out.new_acceleration
         return result == Result.Finished
+
+    def _snap_residues(self, tol: float = 1e-9) -> bool:
+        """Zero velocity/acceleration components below ``tol``; True if any changed."""
+        inp = self._inp
+        v, a = list(inp.current_velocity), list(inp.current_acceleration)
+        tiny = [0.0 if abs(x) < tol else x for x in v], [0.0 if abs(x) < tol else x for x in a]
+        if tiny == (v, a):
+            return False
+        inp.current_velocity, inp.current_acceleration = tiny
+        return True
 
     def follow(
         self,

@@ -42,7 +42,8 @@ def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> S
     if name == "sim":
         period = 1.0 / (rate or 500.0)
         task = ViaPointTask(n_dofs=2, dt=period)
-        limits = MotionLimits(10.0, 200.0, 10_000.0, (-1.5, -1.5, -0.5), (1.5, 1.5, 0.5))
+        # the paper's abstract 2-link arm: its via-point optimum moves joint 1 at ~10 rad/s
+        limits = MotionLimits(20.0, 400.0, 20_000.0, (-1.5, -1.5, -0.5), (1.5, 1.5, 0.5))
         return SimSetup(
             planar_arm(2), task.initial_primitive(), "joint", limits, LoopConfig(period, pace=pace)
         )

@@ -9,6 +9,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike
 
+from coachd.bus.schema import Dims
 from coachd.daemon.core import DaemonCore, LoopConfig
 from coachd.daemon.executor import Executor
 from coachd.daemon.motion_filter import MotionFilter
@@ -75,3 +76,10 @@ def build_core(
     gate = SafetyGate(limits, setup.robot.kinematics(), setup.loop.period)
     motion = MotionFilter(setup.loop.period, v, a, j)
     return DaemonCore(driver, executor, motion, gate, setup.loop, on_rollout)
+
+
+def bus_dims(setup: SimSetup) -> Dims:
+    """The sizes every bus decoder of this set-up checks shapes against."""
+    kin = setup.robot.kinematics()
+    p = setup.primitive
+    return Dims(kin.n_joints, kin.n_task, p.n_dims, p.n_basis, max_samples=4 * p.n_samples + 10_000)

@@ -82,6 +82,11 @@ class HybridLearner:
     def n_updates(self) -> int:
         return self.updater.n_updates
 
+    def drop_carry(self) -> None:
+        """Forget the corrected weights (they were refused): the next plan explores by PS."""
+        self._carry = None
+        self.human_guidance = False
+
     def plan(self, rng: np.random.Generator) -> RolloutPlan:
         if self.human_guidance and self.config.human_guidance:
             start = self._carry if self._carry is not None else self.updater.mean
@@ -123,3 +128,39 @@ class HybridLearner:
         self._batch = []
         self._carry = None  # Alg. 4 line 2: a new iteration starts from w^[k]
         return True
+
+    # -- checkpoint -------------------------------------------------------------
+
+    def state_arrays(self) -> dict[str, FloatArray]:
+        """The learner state as named arrays (no pickle; see coachd.learner.checkpoint)."""
+        out = {f"updater.{k}": v for k, v in self.updater.state_arrays().items()}
+        out["hybrid.flags"] = np.array([self.human_guidance, self.rollouts], dtype=np.int64)
+        if self._carry is not None:
+            out["hybrid.carry"] = self._carry.copy()
+        for group, samples in (("batch", self._batch), ("reused", self._reused)):
+            for i, s in enumerate(samples):
+                out[f"hybrid.{group}.{i}.params"] = s.params
+                out[f"hybrid.{group}.{i}.costs"] = s.step_costs
+                out[f"hybrid.{group}.{i}.guided"] = np.array(s.guided)
+        return out
+
+    def load_state_arrays(self, state: dict[str, FloatArray]) -> None:
+        self.updater.load_state_arrays(
+            {k.removeprefix("updater."): v for k, v in state.items() if k.startswith("updater.")}
+        )
+        flags = state["hybrid.flags"]
+        self.human_guidance, self.rollouts = bool(flags[0]), int(flags[1])
+        self._carry = state["hybrid.carry"].copy() if "hybrid.carry" in state else None
+        for group in ("batch", "reused"):
+            samples = []
+            i = 0
+            while f"hybrid.{group}.{i}.params" in state:
+                samples.append(
+                    Sample(
+                        state[f"hybrid.{group}.{i}.params"],
+                        state[f"hybrid.{group}.{i}.costs"],
+                        bool(state[f"hybrid.{group}.{i}.guided"]),
+                    )
+                )
+                i += 1
+            setattr(self, f"_{group}", samples)

@@ -53,19 +53,21 @@ def preview_joint_path(q: FloatArray, t: FloatArray, limits: SafetyLimits, kin: 
                     f"{t[i]:.3f} s (limit {limits.v_max[j]:.3f})",
                 )
             )
-    for i in range(q.shape[0]):
-        pin.framesForwardKinematics(kin.model, kin.data, q[i])
-        p = kin.data.oMf[kin.frame_id].translation
-        if (p < limits.workspace_min).any() or (p > limits.workspace_max).any():
-            events.append(
-                SafetyEvent(
-                    float(t[i]),
-                    SafetyRule.WORKSPACE,
-                    SafetyAction.FAULT,
-                    f"tool at {np.round(p, 3).tolist()} at t = {t[i]:.3f} s "
-                    "is outside the workspace box",
-                )
+    tool = np.empty((q.shape[0], 3))
+    for i in range(q.shape[0]):  # pinocchio has no batch FK; compare all at once after
+        pin.forwardKinematics(kin.model, kin.data, q[i])
+        tool[i] = pin.updateFramePlacement(kin.model, kin.data, kin.frame_id).translation
+    out = ((tool < limits.workspace_min) | (tool > limits.workspace_max)).any(axis=1)
+    if out.any():
+        i = int(np.argmax(out))
+        events.append(
+            SafetyEvent(
+                float(t[i]),
+                SafetyRule.WORKSPACE,
+                SafetyAction.FAULT,
+                f"tool at {np.round(tool[i], 3).tolist()} at t = {t[i]:.3f} s "
+                "is outside the workspace box",
             )
-            break
+        )
     if events:
         raise PreviewRejected("; ".join(e.detail for e in events), events)

@@ -64,6 +64,14 @@ class PI2:
     def n_updates(self) -> int:
         return self._n_updates
 
+    def state_arrays(self) -> dict[str, FloatArray]:
+        """Everything an update changes, for a checkpoint."""
+        return {"mean": self._mean.copy(), "n_updates": np.array(self._n_updates)}
+
+    def load_state_arrays(self, state: dict[str, FloatArray]) -> None:
+        self.set_mean(state["mean"])
+        self._n_updates = int(state["n_updates"])
+
     def exploration_std(self) -> FloatArray:
         return self._std * self.noise.factor(self._n_updates)
 

@@ -66,6 +66,22 @@ class PIBB:
     def covariance(self) -> FloatArray:
         return self._cov.copy()
 
+    def state_arrays(self) -> dict[str, FloatArray]:
+        """Everything an update changes, for a checkpoint."""
+        return {
+            "mean": self._mean.copy(),
+            "cov": self._cov.copy(),
+            "factor": self._factor.copy(),
+            "n_updates": np.array(self._n_updates),
+        }
+
+    def load_state_arrays(self, state: dict[str, FloatArray]) -> None:
+        self.set_mean(state["mean"])
+        n = self.layout.size
+        self._cov = as_finite_array("cov", state["cov"], (n, n)).copy()
+        self._factor = as_finite_array("factor", state["factor"], (n, n)).copy()
+        self._n_updates = int(state["n_updates"])
+
     @property
     def n_updates(self) -> int:
         return self._n_updates

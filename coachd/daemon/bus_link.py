@@ -1,0 +1,246 @@
+"""The daemon's side of the bus, driven by the control loop itself (no threads).
+
+Per loop iteration: :meth:`BusLink.poll` before the cycle (commands, policy
+versions and the learner's liveliness, all from RingChannels with
+``try_recv``; whatever arrives is applied at this cycle boundary), then
+:meth:`BusLink.publish` after it (state every ``state_every`` cycles,
+events on transitions, the roll-out record when one ended, policy acks).
+
+A policy version is validated by the decoder (shape, finiteness), must be
+newer than the last one from the same learner, and is previewed over its
+whole horizon before the executor may use it; a refused one is answered
+with the reason. Of several versions that arrived in one cycle only the
+newest is previewed — the others are answered as superseded.
+
+If the learner's liveliness token goes, the roll-out in progress finishes
+with the parameters already checked (it needs no learner to stay safe), no
+new one starts, and the daemon holds and says so.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from coachd.bus.messages import (
+    Command,
+    Event,
+    Policy,
+    PolicyAck,
+    Rollout,
+    State,
+    rollout_from_record,
+)
+from coachd.bus.session import Bus
+from coachd.daemon.core import DaemonCore, Phase
+from coachd.daemon.record import RolloutRecord
+from coachd.errors import CoachdError
+
+log = logging.getLogger("coachd.daemon.bus")
+
+_OPERATOR = {
+    "arm": DaemonCore.arm,
+    "disarm": DaemonCore.disarm,
+    "start": DaemonCore.start_rollout,
+    "stop": DaemonCore.stop,
+    "estop": DaemonCore.estop,
+    "rearm": DaemonCore.rearm,
+}
+
+
+class BusLink:
+    def __init__(
+        self,
+        bus: Bus,
+        core: DaemonCore,
+        *,
+        state_rate: float = 100.0,
+        auto: bool = False,
+        timing_capacity: int = 1 << 16,
+    ):
+        self.bus = bus
+        self.core = core
+        self.auto = auto  # start a roll-out whenever the learner queued a new plan
+        period = core.config.period
+        self.state_every = max(1, round(1.0 / (state_rate * period)))
+        self._commands = bus.inbox(Command, capacity=32)
+        self._policies = bus.inbox(Policy, capacity=64)
+        self._learners = bus.presence("learner")
+        for cls in (State, Event, PolicyAck, Rollout):  # declared now, not in the first cycle
+            bus.publisher(cls)
+        self._last_version: dict[str, int] = {}
+        self._plan_pending = False
+        self._deferred: Policy | None = None  # a plan that arrived during a roll-out
+        self._armed_once = False
+        self._acks: list[PolicyAck] = []
+        self._finished: list[RolloutRecord] = []
+        self._phase = core.phase
+        self._refusal: str | None = None
+        self._rejected_seen = 0
+        self.learner_alive = False
+        self._count = 0
+        # per-iteration cost of poll + publish, preallocated (bench: bus I/O per cycle)
+        self.io_ns = np.zeros(timing_capacity, dtype=np.int64)
+        self.io_count = 0
+        self._t_poll = 0
+        core.on_rollout = self._on_rollout
+
+    # -- before the cycle ---------------------------------------------------------
+
+    def poll(self) -> None:
+        t0 = time.perf_counter_ns()
+        core = self.core
+        if self._learners.poll():
+            alive = self._learners.alive
+            if alive != self.learner_alive:
+                self.learner_alive = alive
+                if alive:
+                    self._event("learner_back", "a learner is connected")
+                else:
+                    self._event(
+                        "learner_lost",
+                        "no learner: the running roll-out finishes on checked parameters, "
+                        "then the daemon holds",
+                    )
+        for cmd in self._commands.poll(8):
+            action = _OPERATOR.get(cmd.name)
+            if action is not None:  # guidance_on/off are the learner's
+                log.info("command %s from %s", cmd.name, cmd.sender)
+                action(core)
+        policies = self._policies.poll(64)
+        if policies or (self._deferred is not None and core.phase is Phase.ARMED):
+            self._take_policies(policies)
+        if (
+            self.auto
+            and self._plan_pending
+            and self.learner_alive
+            and core.phase is Phase.ARMED
+            and core.settled
+        ):
+            self._plan_pending = False
+            core.start_rollout()
+        if core.phase is not Phase.DISARMED:
+            self._armed_once = True
+        elif self.auto and not self._armed_once and core.settled and self._count % 100 == 0:
+            core.arm()  # only until it first worked: after a fault, re-arming is the operator's
+        self._t_poll = time.perf_counter_ns() - t0
+
+    def _take_policies(self, policies: list[Policy]) -> None:
+        if self._deferred is not None:
+            policies.insert(0, self._deferred)
+            self._deferred = None
+        newest = policies[-1]
+        for p in policies[:-1]:
+            self._acks.append(
+                PolicyAck(
+                    version=p.version, accepted=False, reason=f"superseded by {newest.version}"
+                )
+            )
+        last = self._last_version.get(newest.sender, 0)
+        if newest.version <= last:
+            self._refuse(newest, f"version {newest.version} is not newer than {last}")
+            return
+        running = self.core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING)
+        if not newest.correction and running:
+            self._deferred = newest  # a plan for the next roll-out: load it once this one ends
+            return
+        if newest.correction and self.core.phase is not Phase.EXECUTING:
+            self._refuse(newest, f"a correction needs an executing roll-out ({self.core.phase})")
+            return
+        try:
+            self.core.load_policy(newest.weights, newest.version)
+        except CoachdError as exc:  # PreviewRejected, ParameterError
+            self._refuse(newest, str(exc))
+            return
+        self._last_version[newest.sender] = newest.version
+        if not newest.correction:
+            self._plan_pending = True
+        self._acks.append(PolicyAck(version=newest.version, accepted=True))
+
+    def _refuse(self, p: Policy, reason: str) -> None:
+        log.warning("policy %d refused: %s", p.version, reason)
+        self._acks.append(PolicyAck(version=p.version, accepted=False, reason=reason))
+        self._event("policy_rejected", f"policy {p.version}: {reason}")
+
+    # -- after the cycle ------------------------------------------------------------
+
+    def publish(self) -> None:
+        t0 = time.perf_counter_ns()
+        core = self.core
+        bus = self.bus
+        if self._acks:
+            for ack in self._acks:
+                bus.send(ack)
+            self._acks.clear()
+        if core.phase is not self._phase:
+            kind = "fault" if core.phase is Phase.FAULT else "transition"
+            detail = f"{self._phase.value} → {core.phase.value}"
+            if core.phase is Phase.FAULT and core.gate.latched is not None:
+                detail += f": {core.gate.latched.detail}"
+            self._phase = core.phase
+            self._event(kind, detail)
+        if core.refusal != self._refusal:
+            self._refusal = core.refusal
+            if core.refusal:
+                self._event("refused", core.refusal)
+        rejected = self._commands.rejected + self._policies.rejected
+        if rejected != self._rejected_seen and self._count % self.state_every == 0:
+            self._rejected_seen = rejected
+            reasons = [r for r in (self._commands.last_reason, self._policies.last_reason) if r]
+            self._event("message_rejected", f"{rejected} rejected so far; last: {reasons[-1]}")
+        if self._finished:
+            for rec in self._finished:
+                bus.send(rollout_from_record(rec, core.config.period))
+            self._finished.clear()
+        if self._count % self.state_every == 0:
+            bus.send(self._state())
+        self._count += 1
+        i = self.io_count % self.io_ns.size
+        self.io_ns[i] = self._t_poll + time.perf_counter_ns() - t0
+        self.io_count += 1
+
+    def _state(self) -> State:
+        core = self.core
+        executing = core.phase in (Phase.EXECUTING, Phase.SETTLING)
+        stats = core.stats
+        last = stats.lateness_ns[(stats.cycles - 1) % stats.lateness_ns.size] if stats.cycles else 0
+        return State(
+            phase=core.phase.value,
+            rollout=core.rollouts,
+            executing=executing,
+            rollout_time=max(core.time - core.execution_start, 0.0)
+            if core.rollouts or executing
+            else 0.0,
+            sample=core.executor.index,
+            robot_time=core.time,
+            version=core.executor.version,
+            q=core.state.q,
+            q_target=core.executor.q_target,
+            q_command=core.command,
+            x_task=core.executor.x_task,
+            lateness_us=float(last) / 1e3,
+            missed=stats.missed,
+            fault="" if core.gate.latched is None else core.gate.latched.detail,
+            learner_alive=self.learner_alive,
+        )
+
+    def _event(self, kind: str, detail: str) -> None:
+        self.bus.send(Event(kind=kind, phase=self.core.phase.value, detail=detail))
+
+    def _on_rollout(self, record: RolloutRecord) -> None:
+        self._finished.append(record)
+
+    def io_summary(self) -> dict[str, float]:
+        n = min(self.io_count, self.io_ns.size)
+        if n == 0:
+            return {"iterations": 0}
+        us = self.io_ns[:n] / 1e3
+        p50, p99 = np.percentile(us, [50, 99])
+        return {
+            "iterations": n,
+            "p50_us": float(p50),
+            "p99_us": float(p99),
+            "max_us": float(us.max()),
+        }

@@ -1,0 +1,1 @@
+"""Starting the system's processes together: the demo's orchestration."""

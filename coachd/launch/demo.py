@@ -1,0 +1,244 @@
+"""``coachd demo``: the whole system on the simulated arm, end to end.
+
+Starts, as separate processes talking only over Zenoh on loopback: the
+control daemon (MuJoCo, ``--mode auto``), the learner (hybrid PI² + COACH,
+checkpointing into the run folder) and the simulated teacher. It follows
+the learner's progress with a progress bar, and when the learner has done
+its roll-outs it stops everything in order (the daemon last, ramping the
+arm to standstill), writes the learning curve and a summary into the run
+folder and prints it. Ctrl-C stops the same way.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachd.bus.messages import Event, Progress
+from coachd.bus.session import BusConfig, open_bus
+from coachd.launch.processes import ProcessGroup, coachd_command, free_port
+from coachd.learner.setup import learning_setup
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    out: Path
+    profile: str = "sim"
+    rollouts: int = 40
+    seed: int = 0
+    method: str = "hybrid"
+    endpoint: str = ""  # "" → a free loopback port of its own
+    progress_bar: bool = True
+    timeout: float = 900.0
+
+
+def run_system_demo(opts: DemoOptions) -> dict[str, Any]:
+    out = opts.out
+    out.mkdir(parents=True, exist_ok=True)
+    endpoint = opts.endpoint or f"tcp/127.0.0.1:{free_port()}"
+    bus_args = ["--bus", endpoint]
+    group = ProcessGroup(out / "logs")
+    setup = learning_setup(opts.profile)
+    history: list[Progress] = []
+    events: list[str] = []
+    interrupted = False
+    fault: str | None = None
+    t0 = time.monotonic()
+    try:
+        group.start(
+            "daemon",
+            coachd_command("daemon", "--profile", opts.profile, "--mode", "auto", *bus_args),
+        )
+        with open_bus(BusConfig(endpoint=endpoint), "client", setup.dims) as bus:
+            daemons = bus.presence("daemon")
+            box = bus.mailbox(Progress, Event)
+            _await(lambda: daemons.poll() or daemons.alive, 30.0, group, "daemon")
+            group.start(
+                "learner",
+                coachd_command(
+                    "learner",
+                    "--profile",
+                    opts.profile,
+                    "--method",
+                    opts.method,
+                    "--seed",
+                    str(opts.seed),
+                    "--rollouts",
+                    str(opts.rollouts),
+                    "--checkpoint",
+                    str(out / "checkpoint.npz"),
+                    *bus_args,
+                ),
+            )
+            if opts.method != "ps":
+                group.start(
+                    "teacher",
+                    coachd_command(
+                        "advise",
+                        "teacher",
+                        "--profile",
+                        opts.profile,
+                        "--seed",
+                        str(opts.seed),
+                        *bus_args,
+                    ),
+                )
+            bar = _bar(opts) if opts.progress_bar else None
+            learner = group.get("learner")
+            deadline = t0 + opts.timeout
+            while learner.running and time.monotonic() < deadline:
+                msg = box.get(0.2)
+                if isinstance(msg, Progress) and msg.completed:
+                    history.append(msg)
+                    if bar is not None:
+                        bar.update(1)
+                        bar.set_postfix_str(
+                            f"cost {msg.policy_cost / msg.initial_cost:.3f}× initial, "
+                            f"{msg.mode}, {msg.corrections} corrections"
+                        )
+                elif isinstance(msg, Event):
+                    events.append(f"{msg.kind}: {msg.detail}")
+                    if msg.kind == "fault":
+                        fault = msg.detail
+                        break
+                if not group.get("daemon").running:
+                    raise RuntimeError(f"the daemon stopped; see {group.get('daemon').stderr}")
+            while (msg := box.get(0.3)) is not None:  # the last progress message
+                if isinstance(msg, Progress) and msg.completed:
+                    history.append(msg)
+                    if bar is not None:
+                        bar.update(1)
+            if bar is not None:
+                bar.close()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        codes = group.stop_all()
+    summary = _report(opts, out, history, events, codes, interrupted, time.monotonic() - t0)
+    summary["fault"] = fault
+    return summary
+
+
+def _await(predicate: Any, timeout: float, group: ProcessGroup, name: str) -> None:
+    end = time.monotonic() + timeout
+    while not predicate():
+        if not group.get(name).running:
+            raise RuntimeError(f"{name} exited early; see {group.get(name).stderr}")
+        if time.monotonic() > end:
+            raise RuntimeError(f"{name} did not come up within {timeout:.0f} s")
+        time.sleep(0.05)
+
+
+def _bar(opts: DemoOptions) -> Any:
+    from tqdm import tqdm
+
+    return tqdm(total=opts.rollouts, unit="roll-out", desc=f"{opts.method} on {opts.profile}")
+
+
+def _report(
+    opts: DemoOptions,
+    out: Path,
+    history: list[Progress],
+    events: list[str],
+    codes: dict[str, int],
+    interrupted: bool,
+    wall: float,
+) -> dict[str, Any]:
+    initial = history[0].initial_cost if history else float("nan")
+    rel = np.array([h.policy_cost / h.initial_cost for h in history])
+    reached = np.nonzero(rel <= 0.05)[0]
+    daemon = _json_out(out / "logs" / "daemon.out")
+    learner = _json_out(out / "logs" / "learner.out")
+    summary = {
+        "profile": opts.profile,
+        "method": opts.method,
+        "seed": opts.seed,
+        "rollouts": len(history),
+        "interrupted": interrupted,
+        "wall_time_s": wall,
+        "initial_cost": initial,
+        "final_relative_cost": float(rel[-1]) if rel.size else None,
+        "rollouts_to_95": int(reached[0]) + 1 if reached.size else None,
+        "corrections": [h.corrections for h in history],
+        "modes": [h.mode for h in history],
+        "relative_cost": rel.tolist(),
+        "exit_codes": codes,
+        "daemon": None
+        if daemon is None
+        else {k: daemon.get(k) for k in ("rollouts", "completed", "phase", "fault", "bus_io")},
+        "learner": learner,
+        "events": events[-50:],
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    if rel.size:
+        summary["plot"] = str(_plot(out / "learning_curve.png", rel, history, opts))
+    return summary
+
+
+def _json_out(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _plot(path: Path, rel: np.ndarray, history: list[Progress], opts: DemoOptions) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    x = np.arange(1, rel.size + 1)
+    fig, (ax, ax2) = plt.subplots(
+        2, 1, figsize=(6.4, 5.0), dpi=120, sharex=True, gridspec_kw={"height_ratios": [3, 1]}
+    )
+    ax.plot(x, np.maximum(rel, 1e-6), color="tab:red", marker=".", label="noise-free policy")
+    ax.set_yscale("log")
+    ax.set_ylabel("cost / initial cost")
+    ax.set_title(f"{opts.method} on {opts.profile} over the bus (seed {opts.seed})")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    coach = np.array([h.mode == "coach" for h in history])
+    corr = np.array([h.corrections for h in history])
+    ax2.bar(x[coach], corr[coach], color="tab:orange", label="COACH roll-out")
+    ax2.bar(x[~coach], corr[~coach], color="tab:blue", label="PS roll-out")
+    ax2.set_xlabel("roll-outs")
+    ax2.set_ylabel("corrections")
+    ax2.legend(fontsize="small")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    lines = [
+        f"{s['method']} on {s['profile']}: {s['rollouts']} roll-outs in {s['wall_time_s']:.0f} s"
+        + (" (interrupted)" if s["interrupted"] else ""),
+    ]
+    if s["final_relative_cost"] is not None:
+        rel = s["relative_cost"]
+        marks = [n for n in (1, 5, 10, 20, 30, 40, 60, 100) if n <= len(rel)]
+        lines.append("roll-out | cost / initial")
+        lines += [f"{n:>8} | {rel[n - 1]:.4f}" for n in marks]
+        hit = s["rollouts_to_95"]
+        lines.append(
+            f"95 % reduction after {hit} roll-outs" if hit else "95 % reduction not reached"
+        )
+        lines.append(
+            f"corrections: {sum(s['corrections'])} in "
+            f"{sum(m == 'coach' for m in s['modes'])} COACH roll-outs"
+        )
+    d = s.get("daemon") or {}
+    if d:
+        lines.append(
+            f"daemon: {d.get('completed')} roll-outs completed, ended {d.get('phase')}, "
+            f"fault {d.get('fault')}"
+        )
+    lines.append(f"exit codes: {s['exit_codes']}")
+    return "\n".join(lines)

@@ -1,0 +1,1 @@
+"""The learner process: COACH, Policy Search and the hybrid over the bus, checkpointed."""

@@ -1,0 +1,63 @@
+"""``coachd learner``: the learner as a process (restartable from its checkpoint)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import signal
+import sys
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from coachd.bus.session import BusConfig, open_bus
+from coachd.learner.service import LearnerService
+from coachd.learner.setup import learning_setup
+
+log = logging.getLogger("coachd.learner")
+
+
+def run_learner(
+    profile: str,
+    *,
+    method: str = "hybrid",
+    seed: int = 0,
+    checkpoint: Path | None = None,
+    rollouts: int | None = None,
+    bus: BusConfig | None = None,
+) -> dict[str, Any]:
+    setup = learning_setup(profile)
+    stop = {"requested": False}
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop["requested"] = True
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with open_bus(bus or BusConfig(), "learner", setup.dims) as session:
+            service = LearnerService(
+                setup, session, method=method, seed=seed, checkpoint=checkpoint
+            )
+            service.start()
+            while not stop["requested"]:
+                if rollouts is not None and service.rollouts >= rollouts:
+                    break
+                service.step(0.02)
+            return {"profile": profile, "method": method, "seed": seed, **service.summary()}
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def main(args: Any) -> int:
+    result = run_learner(
+        args.profile,
+        method=args.method,
+        seed=args.seed,
+        checkpoint=Path(args.checkpoint) if args.checkpoint else None,
+        rollouts=args.rollouts,
+        bus=BusConfig(endpoint=args.bus or ""),
+    )
+    json.dump(result, sys.stdout, indent=1)
+    sys.stdout.write("\n")
+    return 0

@@ -1,0 +1,510 @@
+"""The learner process's state machine: plans roll-outs, applies advice, evaluates records.
+
+Per roll-out (Alg. 4, :class:`~coachd.learning.hybrid.HybridLearner`):
+
+1. plan it (PS noise or COACH), give it a new policy version, checkpoint,
+   publish it; the daemon previews it and (in ``auto`` mode) runs it;
+2. during a COACH roll-out, each advice — stamped with the client's clock —
+   is mapped onto roll-out time through the daemon's state stream
+   (``rollout_time + (pressed_at − state stamp)``), credited over the
+   samples the state stream showed (Alg. 2), and the corrected weights go
+   out as the next version; advice that piles up is applied together and
+   published once;
+3. the roll-out record arrives; after a grace of ``delay_max`` for advice
+   still in flight, its cost is evaluated on the executor's joint path,
+   the step-wise parameters [w_m]_t are rebuilt from the version used at
+   each cycle, and the sample goes to the Policy Search update.
+
+Every change is checkpointed before it is published, so whatever the daemon
+acknowledged is on disk; a restarted learner resumes from the checkpoint.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coachd.bus.messages import Advice, Command, Policy, PolicyAck, Progress, Rollout, State
+from coachd.bus.session import Bus
+from coachd.errors import ParameterError
+from coachd.learner.checkpoint import load_checkpoint, save_checkpoint
+from coachd.learner.setup import LearningSetup
+from coachd.learning.experiment import make_updater
+from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode
+from coachd.learning.policy_search.base import Sample
+from coachd.learning.trajectory import Trajectory
+
+log = logging.getLogger("coachd.learner")
+METHODS = ("hybrid", "ps", "coach")
+MAX_REJECTIONS = 10  # refused plans in a row before falling back to the mean
+
+
+@dataclass
+class _Plan:
+    index: int
+    mode: RolloutMode
+    versions: dict[int, np.ndarray]  # every version published for this roll-out
+    weights: np.ndarray  # current (corrected) weights
+    advised: bool = False
+    corrections: int = 0
+    started: bool = False  # the daemon executes one of its versions
+
+
+class LearnerService:
+    def __init__(
+        self,
+        setup: LearningSetup,
+        bus: Bus,
+        *,
+        method: str = "hybrid",
+        seed: int = 0,
+        checkpoint: Path | None = None,
+        resend_after: float = 1.0,
+    ):
+        if method not in METHODS:
+            raise ParameterError(f"method {method!r}: use one of {METHODS}")
+        self.setup = setup
+        self.bus = bus
+        self.method = method
+        self.seed = seed
+        self.checkpoint_path = checkpoint
+        self.resend_after = resend_after
+        p = setup.primitive
+        self.primitive = p
+        self.rng = np.random.default_rng(seed)
+        settings = setup.settings
+        self.learner = HybridLearner(
+            p.layout,
+            make_updater(p, settings),
+            HybridConfig(
+                settings.hybrid.rollouts_per_update, settings.hybrid.reuse, method != "ps"
+            ),
+        )
+        self.coach = setup.coach() if method != "ps" else None
+        self.grace = settings.coach.delay_max
+        self.version = 0
+        self.plan: _Plan | None = None
+        self.carry = p.weights.copy()  # method "coach": weights carried between roll-outs
+        self.initial_cost = self._policy_cost(p.weights)
+        self.policy_cost = self.initial_cost
+        self.history: list[dict[str, Any]] = []
+        self.guidance_disabled = False
+        self.last_state: State | None = None
+        self._finishing: Rollout | None = None
+        self._finish_at = 0.0
+        self._plan_sent_at = 0.0
+        self._acked: set[int] = set()
+        self._dirty = False
+        self._dirty_since = 0.0
+        self.rejected_plans = 0
+        self._consecutive_rejections = 0
+        self._accepted_carry = p.weights.copy()
+        self.stale_records = 0
+        self.dropped_advice = 0
+        self.resumed = False
+        self._daemons = bus.presence("daemon")
+        self._box = bus.mailbox(State, Advice, Rollout, PolicyAck, Command)
+        for cls in (Policy, Progress):
+            bus.publisher(cls)
+
+    # -- life -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        if self.checkpoint_path is not None and self.checkpoint_path.exists():
+            self._restore()
+            self.resumed = True
+            log.info(
+                "resumed from %s: roll-out %d, version %d",
+                self.checkpoint_path,
+                self.learner.rollouts,
+                self.version,
+            )
+            # re-send the plan unless the daemon turns out to be running it (see _tick)
+            self._plan_sent_at = time.monotonic() - self.resend_after + 0.3
+        else:
+            self._plan_next()
+
+    @property
+    def rollouts(self) -> int:
+        return len(self.history)
+
+    def step(self, timeout: float = 0.02) -> None:
+        """Handle what arrived within ``timeout`` s, then the timers."""
+        msg = self._box.get(timeout)
+        while msg is not None:
+            self._dispatch(msg)
+            msg = self._box.get(0.0) if self._box_pending() else None
+        self._tick()
+
+    def _box_pending(self) -> bool:
+        return self._box.pending
+
+    def _dispatch(self, msg: object) -> None:
+        if isinstance(msg, State):
+            self._on_state(msg)
+        elif isinstance(msg, Advice):
+            self._on_advice(msg)
+        elif isinstance(msg, Rollout):
+            self._on_rollout(msg)
+        elif isinstance(msg, PolicyAck):
+            self._on_ack(msg)
+        elif isinstance(msg, Command):
+            self._on_command(msg)
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        if self._dirty and (not self._box_pending() or now - self._dirty_since > 0.005):
+            self._publish_correction()
+        if self._finishing is not None and now >= self._finish_at:
+            self._finish()
+        plan = self.plan
+        if self._daemons.poll() and self._daemons.alive and plan is not None and not plan.started:
+            self._plan_sent_at = 0.0  # a daemon (re)appeared: offer the plan again now
+        if (
+            plan is not None
+            and self._finishing is None
+            and not plan.started
+            and max(plan.versions) not in self._acked
+            and now - self._plan_sent_at > self.resend_after
+        ):
+            st = self.last_state
+            if st is not None and st.executing and st.version in plan.versions:
+                plan.started = True  # it is running already (a resumed learner)
+            else:
+                self._publish_plan(again=True)
+
+    # -- messages -------------------------------------------------------------------
+
+    def _on_state(self, st: State) -> None:
+        self.last_state = st
+        plan = self.plan
+        if plan is None or st.version not in plan.versions:
+            return
+        if st.executing:
+            plan.started = True
+        if st.phase == "executing" and plan.mode is RolloutMode.COACH and self.coach is not None:
+            i = min(max(st.sample - 1, 0), self.primitive.n_samples - 1)  # the sample just run
+            out = st.q_target if self.setup.space == "joint" else st.x_task
+            self.coach.record(st.rollout_time, self.primitive.features[i], out)
+
+    def _on_advice(self, adv: Advice) -> None:
+        plan, st = self.plan, self.last_state
+        if plan is None or st is None or not plan.started:
+            self.dropped_advice += 1
+            log.info("advice from %s dropped: no roll-out running", adv.sender)
+            return
+        plan.advised = True
+        if plan.mode is not RolloutMode.COACH or self.coach is None:
+            return  # Alg. 4: advice during a PS roll-out only switches guidance on
+        t = st.rollout_time + (adv.pressed_at - st.stamp)
+        outcome = self.coach.advise(t, adv.h.astype(float))
+        if outcome is None:
+            return
+        plan.weights = plan.weights + outcome.delta_w
+        plan.corrections += 1
+        if self._finishing is None and st.phase == "executing":  # the daemon uses it at once
+            if not self._dirty:
+                self._dirty, self._dirty_since = True, time.monotonic()
+        else:
+            self._save()  # after the end: only the final weights [w_m]_T change
+
+    def _publish_correction(self) -> None:
+        plan = self.plan
+        self._dirty = False
+        if plan is None or self._finishing is not None:
+            return
+        self.version += 1
+        plan.versions[self.version] = plan.weights.copy()
+        self._save()
+        self.bus.send(
+            Policy(
+                version=self.version,
+                rollout=plan.index,
+                mode=plan.mode.value,
+                correction=True,
+                weights=plan.weights,
+            )
+        )
+
+    def _on_rollout(self, rec: Rollout) -> None:
+        plan = self.plan
+        used = set(np.unique(rec.version[~rec.settling]).tolist()) if rec.t.size else set()
+        if plan is None or not used or not used <= set(plan.versions) or self._finishing:
+            self.stale_records += 1
+            log.info("roll-out record %d is not of the current plan: ignored", rec.index)
+            return
+        self._finishing = rec
+        self._finish_at = time.monotonic() + self.grace
+
+    def _on_ack(self, ack: PolicyAck) -> None:
+        plan = self.plan
+        if ack.accepted:
+            self._acked.add(ack.version)
+            if plan is not None and ack.version == min(plan.versions):
+                self._consecutive_rejections = 0
+                if plan.mode is RolloutMode.COACH:
+                    self._accepted_carry = plan.versions[ack.version].copy()
+            return
+        if plan is None or ack.version not in plan.versions or "superseded" in ack.reason:
+            return
+        if "not newer" in ack.reason:
+            return  # a re-send of something the daemon already has
+        log.warning("policy %d refused by the daemon: %s", ack.version, ack.reason)
+        if ack.version == min(plan.versions):  # the plan itself: plan the roll-out anew
+            self.rejected_plans += 1
+            self._consecutive_rejections += 1
+            if plan.mode is RolloutMode.COACH:
+                # the corrected weights it carried are unsafe: continue from the PS mean
+                self.learner.drop_carry()
+                self.carry = self._accepted_carry.copy()
+            self.plan = None
+            self._plan_next(replan=True)
+        elif "needs an executing roll-out" in ack.reason:
+            del plan.versions[ack.version]  # it came after the end: it stays in [w_m]_T only
+        else:  # an unsafe correction: fall back to the newest version the daemon accepted
+            del plan.versions[ack.version]
+            ok = [v for v in plan.versions if v in self._acked]
+            plan.weights = plan.versions[max(ok) if ok else min(plan.versions)].copy()
+            self._save()
+
+    def _on_command(self, cmd: Command) -> None:
+        if cmd.name == "guidance_on":
+            self.guidance_disabled = False
+            self.learner.config = replace(self.learner.config, human_guidance=self.method != "ps")
+            self.learner.human_guidance = True
+        elif cmd.name == "guidance_off":
+            self.guidance_disabled = True
+            self.learner.config = replace(self.learner.config, human_guidance=False)
+            self.learner.human_guidance = False
+        else:
+            return
+        log.info("%s from %s", cmd.name, cmd.sender)
+        self._save()
+
+    # -- roll-out bookkeeping -------------------------------------------------------------
+
+    def _plan_next(self, *, replan: bool = False) -> None:
+        index = self.learner.rollouts if self.method != "coach" else self.rollouts
+        if self._consecutive_rejections >= MAX_REJECTIONS:
+            # noise keeps leaving the limits: run the noise-free mean (previewed safe before)
+            mode, weights = RolloutMode.POLICY_SEARCH, self.learner.mean_weights.copy()
+            if self.method == "coach":
+                mode, weights = RolloutMode.COACH, self._accepted_carry.copy()
+        elif self.method == "coach":
+            mode, weights = RolloutMode.COACH, self.carry.copy()
+        else:
+            planned = self.learner.plan(self.rng)
+            mode, weights = planned.mode, planned.weights.copy()
+        if self.coach is not None:
+            self.coach.begin_rollout()
+        self.version += 1
+        self.plan = _Plan(index, mode, {self.version: weights.copy()}, weights)
+        self._publish_plan()
+        log.info(
+            "roll-out %d planned: %s, version %d%s",
+            index,
+            mode.value,
+            self.version,
+            " (re-planned)" if replan else "",
+        )
+
+    def _publish_plan(self, *, again: bool = False) -> None:
+        plan = self.plan
+        assert plan is not None
+        if again:  # same parameters, a new version (the daemon may have missed or lost it)
+            self.version += 1
+            plan.versions[self.version] = plan.weights.copy()
+        self._save()
+        self._plan_sent_at = time.monotonic()
+        self.bus.send(
+            Policy(
+                version=self.version,
+                rollout=plan.index,
+                mode=plan.mode.value,
+                correction=False,
+                weights=plan.weights,
+            )
+        )
+
+    def _finish(self) -> None:
+        rec, plan = self._finishing, self.plan
+        self._finishing = None
+        assert rec is not None and plan is not None
+        p = self.primitive
+        executed = ~rec.settling
+        n = int(executed.sum())
+        if not rec.completed or n != p.n_samples:
+            log.warning(
+                "roll-out %d ended early (%d of %d samples): planned again",
+                plan.index,
+                n,
+                p.n_samples,
+            )
+            self._progress(plan, completed=False, cost=None)
+            self.plan = None
+            self._plan_next(replan=True)
+            return
+        versions = rec.version[executed]
+        params = np.stack([p.layout.flatten(plan.versions[int(v)]) for v in versions])
+        cost = self.setup.task.evaluate(_trajectory(p.times, self._executed_path(rec, executed)))
+        sample = Sample(params, cost.step_costs, guided=plan.mode is RolloutMode.COACH)
+        if self.method == "coach":
+            self.carry = plan.weights.copy()
+            self.policy_cost = self._policy_cost(self.carry)
+        else:
+            updated = self.learner.finish(
+                sample,
+                advised=plan.advised and not self.guidance_disabled,
+                final_weights=plan.weights,
+            )
+            if updated:
+                self.policy_cost = self._policy_cost(self.learner.mean_weights)
+        self._progress(plan, completed=True, cost=cost)
+        self.plan = None
+        self._plan_next()
+
+    def _executed_path(self, rec: Rollout, executed: np.ndarray) -> np.ndarray:
+        return rec.q_target[executed] if self.setup.space == "joint" else rec.x_task[executed]
+
+    def _policy_cost(self, weights: np.ndarray) -> float:
+        return float(self.setup.task.evaluate(self.primitive.rollout(weights)).total)
+
+    def _progress(self, plan: _Plan, *, completed: bool, cost: Any) -> None:
+        total = float(cost.total) if cost is not None else 0.0
+        comps = (
+            {k: float(v) for k, v in cost.component_totals().items()} if cost is not None else {}
+        )
+        entry = {
+            "rollout": plan.index,
+            "mode": plan.mode.value,
+            "completed": completed,
+            "rollout_cost": total,
+            "policy_cost": self.policy_cost,
+            "relative_cost": self.policy_cost / self.initial_cost,
+            "corrections": plan.corrections,
+            "advised": plan.advised,
+            "updates": self.learner.n_updates,
+            "versions": len(plan.versions),
+            "wall_time": time.time(),
+        }
+        if completed:
+            self.history.append(entry)
+        self._save()
+        self.bus.send(
+            Progress(
+                rollout=self.rollouts,
+                updates=self.learner.n_updates,
+                mode=plan.mode.value,
+                completed=completed,
+                rollout_cost=total,
+                policy_cost=self.policy_cost,
+                initial_cost=self.initial_cost,
+                corrections=plan.corrections,
+                guidance=self.learner.human_guidance,
+                version=self.version,
+                components=comps,
+            )
+        )
+
+    # -- checkpoint -----------------------------------------------------------------------
+
+    def _save(self) -> None:
+        if self.checkpoint_path is None:
+            return
+        arrays = self.learner.state_arrays()
+        arrays["carry"] = self.carry
+        if self.coach is not None:
+            arrays["coach.nu"] = self.coach.model.nu
+        plan = self.plan
+        if plan is not None:
+            arrays["plan.weights"] = plan.weights
+            for v, w in plan.versions.items():
+                arrays[f"plan.version.{v}"] = w
+        meta = {
+            "profile": self.setup.profile,
+            "method": self.method,
+            "seed": self.seed,
+            "version": self.version,
+            "rng": self.rng.bit_generator.state,
+            "initial_cost": self.initial_cost,
+            "policy_cost": self.policy_cost,
+            "guidance_disabled": self.guidance_disabled,
+            "history": self.history,
+            "plan": None
+            if plan is None
+            else {
+                "index": plan.index,
+                "mode": plan.mode.value,
+                "advised": plan.advised,
+                "corrections": plan.corrections,
+            },
+        }
+        save_checkpoint(self.checkpoint_path, arrays, json.loads(json.dumps(meta)))
+
+    def _restore(self) -> None:
+        assert self.checkpoint_path is not None
+        arrays, meta = load_checkpoint(self.checkpoint_path)
+        if meta["profile"] != self.setup.profile or meta["method"] != self.method:
+            raise ParameterError(
+                f"{self.checkpoint_path}: checkpoint of {meta['method']} on {meta['profile']!r}, "
+                f"not {self.method} on {self.setup.profile!r}"
+            )
+        self.learner.load_state_arrays(arrays)
+        if self.method == "ps" or meta["guidance_disabled"]:
+            self.learner.config = replace(self.learner.config, human_guidance=False)
+        self.carry = arrays["carry"].copy()
+        if self.coach is not None and "coach.nu" in arrays:
+            self.coach.model.nu[:] = arrays["coach.nu"]
+        self.version = int(meta["version"])
+        self.rng.bit_generator.state = meta["rng"]
+        self.initial_cost = float(meta["initial_cost"])
+        self.policy_cost = float(meta["policy_cost"])
+        self.guidance_disabled = bool(meta["guidance_disabled"])
+        self.history = list(meta["history"])
+        pm = meta["plan"]
+        if pm is not None:
+            versions = {
+                int(k.rsplit(".", 1)[1]): v.copy()
+                for k, v in arrays.items()
+                if k.startswith("plan.version.")
+            }
+            self.plan = _Plan(
+                pm["index"],
+                RolloutMode(pm["mode"]),
+                versions,
+                arrays["plan.weights"].copy(),
+                pm["advised"],
+                pm["corrections"],
+            )
+            if self.coach is not None:
+                self.coach.begin_rollout()
+        else:
+            self._plan_next()
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "rollouts": self.rollouts,
+            "updates": self.learner.n_updates,
+            "version": self.version,
+            "initial_cost": self.initial_cost,
+            "policy_cost": self.policy_cost,
+            "relative_cost": self.policy_cost / self.initial_cost,
+            "rejected_plans": self.rejected_plans,
+            "stale_records": self.stale_records,
+            "dropped_advice": self.dropped_advice,
+            "rejected_messages": self._box.rejected,
+            "resumed": self.resumed,
+        }
+
+
+def _trajectory(t: np.ndarray, x: np.ndarray) -> Trajectory:
+    """The executor's path with derivatives by central differences (as recorded)."""
+    dt = float(t[1] - t[0])
+    xd = np.gradient(x, dt, axis=0)
+    return Trajectory(t, x, xd, np.gradient(xd, dt, axis=0))

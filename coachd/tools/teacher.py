@@ -1,0 +1,92 @@
+"""``coachd advise teacher``: the simulated teacher as a bus client, advising like a person.
+
+It watches the daemon's state stream (the task-space target, at the state
+rate), judges it against the task's reference with the learning library's
+:class:`~coachd.learning.teachers.ViaPointTeacher`, and presses after its
+reaction delay: the press is stamped with the wall-clock instant the
+simulated person presses, and is sent when the state stream reaches it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import sys
+import time
+from typing import Any
+
+from coachd.bus.messages import Event, Progress, State
+from coachd.bus.session import BusConfig, open_bus
+from coachd.learner.setup import learning_setup
+from coachd.learning.teachers import TeacherConfig, ViaPointTeacher
+from coachd.tools.advice_client import AdviceClient, RateLimit
+
+log = logging.getLogger("coachd.teacher")
+
+
+class BusTeacher:
+    """Turns the state stream into presses; one episode per executed roll-out."""
+
+    def __init__(self, client: AdviceClient, teacher: ViaPointTeacher, reference: object):
+        self.client = client
+        self.teacher = teacher
+        self.reference = reference
+        self.episodes = 0
+        self.presses = 0
+        self._executing = False
+
+    def on_state(self, st: State) -> None:
+        if st.phase == "executing" and not self._executing:
+            self.teacher.begin_episode(self.episodes)
+            self.episodes += 1
+        self._executing = st.phase == "executing"
+        if self.episodes == 0:
+            return
+        advice = self.teacher.observe(st.rollout_time, st.x_task, self.reference)
+        if advice is not None:
+            pressed_at = st.stamp + (advice.t - st.rollout_time)
+            if self.client.advise(advice.h.astype(int), pressed_at):
+                self.presses += 1
+
+
+def run_teacher(
+    profile: str,
+    *,
+    seed: int = 0,
+    config: TeacherConfig | None = None,
+    bus: BusConfig | None = None,
+    duration: float | None = None,
+    episodes: int | None = None,
+) -> dict[str, Any]:
+    setup = learning_setup(profile)
+    cfg = dataclasses.replace(config or setup.settings.teacher, seed=seed + 10_000)
+    with open_bus(bus or BusConfig(), "client", setup.dims) as session:
+        client = AdviceClient(session, "teacher", RateLimit(rate=50.0, burst=10))
+        teacher = BusTeacher(client, ViaPointTeacher(cfg), setup.task.reference)
+        box = session.mailbox(State, Progress, Event)
+        end = None if duration is None else time.monotonic() + duration
+        try:
+            while end is None or time.monotonic() < end:
+                msg = box.get(0.1)
+                if isinstance(msg, State):
+                    teacher.on_state(msg)
+                elif msg is not None:
+                    client.observe(msg)
+                if episodes is not None and teacher.episodes > episodes:
+                    break
+        except KeyboardInterrupt:
+            pass
+        return {"episodes": teacher.episodes, "presses": teacher.presses, "sent": client.sent}
+
+
+def main(args: Any) -> int:
+    result = run_teacher(
+        args.profile,
+        seed=args.seed,
+        bus=BusConfig(endpoint=args.bus or ""),
+        duration=args.duration,
+    )
+    json.dump(result, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
