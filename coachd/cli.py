@@ -164,6 +164,26 @@ def build_parser() -> argparse.ArgumentParser:
     teacher.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     _bus_args(teacher)
     teacher.set_defaults(func=_advise, module="teacher")
+    keyboard = clients.add_parser("keyboard", help="two keys per axis, command keys, live status")
+    keyboard.add_argument("--profile", default="sim")
+    _bus_args(keyboard)
+    keyboard.set_defaults(func=_advise, module="keyboard")
+    gamepad = clients.add_parser("gamepad", help="any evdev gamepad: d-pad/sticks, buttons")
+    gamepad.add_argument("--profile", default="sim")
+    gamepad.add_argument(
+        "--device", default=None, help="/dev/input/eventN (default: the first pad)"
+    )
+    gamepad.add_argument("--mapping", default=None, help="YAML file with a GamepadMapping")
+    _bus_args(gamepad)
+    gamepad.set_defaults(func=_advise, module="gamepad")
+    voice = clients.add_parser("voice", help="spoken commands, offline (pocketsphinx)")
+    voice.add_argument("--profile", default="sim")
+    voice.add_argument("--file", default=None, help="a WAV file instead of the microphone")
+    voice.add_argument(
+        "--no-wake-word", action="store_true", help="no 'robot …' prefix (push-to-talk mics)"
+    )
+    _bus_args(voice)
+    voice.set_defaults(func=_advise, module="voice")
 
     emulate = sub.add_parser("emulate", help="robot-side protocol emulators")
     emulators = emulate.add_subparsers(dest="emulator", required=True)

@@ -15,7 +15,8 @@ from dataclasses import replace
 import numpy as np
 
 from coachd.daemon.core import LoopConfig
-from coachd.daemon.setup import MotionLimits, SimSetup
+from coachd.bus.schema import Dims
+from coachd.daemon.setup import MotionLimits, SimSetup, bus_dims
 from coachd.errors import ParameterError
 from coachd.learning.dmp import DMP
 from coachd.learning.tasks.viapoint import ViaPointTask
@@ -88,3 +89,8 @@ def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> S
 
 def with_loop(setup: SimSetup, **changes: object) -> SimSetup:
     return replace(setup, loop=replace(setup.loop, **changes))
+
+
+def profile_dims(name: str) -> Dims:
+    """Bus message sizes of a profile (for clients that only need those)."""
+    return bus_dims(sim_profile(name))
