@@ -6,12 +6,14 @@ from pathlib import Path
 import numpy as np
 
 
-def test_demo_prints_a_decreasing_learning_curve_and_writes_plot_and_json(tmp_path: Path):
+def test_in_process_demo_prints_a_decreasing_learning_curve_and_writes_plot_and_json(
+    tmp_path: Path,
+):
     exe = Path(sys.executable).parent / "coachd"
     assert exe.exists(), "the coachd console command is installed"
     out = tmp_path / "demo"
     proc = subprocess.run(
-        [str(exe), "demo", "--rollouts", "40", "--runs", "2", "--out", str(out)],
+        [str(exe), "demo", "--in-process", "--rollouts", "40", "--runs", "2", "--out", str(out)],
         capture_output=True,
         text=True,
         timeout=120,

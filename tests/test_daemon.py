@@ -253,3 +253,15 @@ def test_iiwa_cartesian_rollout_tracks_the_primitive_through_ik():
     measured_tip = np.array([kin.fk(q).copy() for q in rec["q"]])
     assert np.linalg.norm(measured_tip[-1] - prim.goal) < 2e-3
     core.close()
+
+
+def test_motion_filter_survives_ruckig_round_off_at_rest() -> None:
+    """Seen in a demo: at rest on the target, ±4e-16 rad/s made Ruckig's step 2 fail."""
+    from coachd.daemon.motion_filter import MotionFilter
+
+    q = np.array([0.703980189147296, 1.669010185548367])
+    f = MotionFilter(0.002, [10.0, 10.0], [200.0, 200.0], [1e4, 1e4])
+    f.reset(q)
+    f._inp.current_velocity = [-3.33066907387547e-16, 4.440892098500626e-16]
+    assert f.follow(q, np.zeros(2), np.zeros(2))
+    np.testing.assert_allclose(f.position, q)

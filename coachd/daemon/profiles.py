@@ -14,8 +14,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from coachd.daemon.core import LoopConfig
 from coachd.bus.schema import Dims
+from coachd.daemon.core import LoopConfig
 from coachd.daemon.setup import MotionLimits, SimSetup, bus_dims
 from coachd.errors import ParameterError
 from coachd.learning.dmp import DMP

@@ -119,9 +119,7 @@ def run_system_demo(opts: DemoOptions) -> dict[str, Any]:
         interrupted = True
     finally:
         codes = group.stop_all()
-    summary = _report(opts, out, history, events, codes, interrupted, time.monotonic() - t0)
-    summary["fault"] = fault
-    return summary
+    return _report(opts, out, history, events, codes, interrupted, fault, time.monotonic() - t0)
 
 
 def _await(predicate: Any, timeout: float, group: ProcessGroup, name: str) -> None:
@@ -147,6 +145,7 @@ def _report(
     events: list[str],
     codes: dict[str, int],
     interrupted: bool,
+    fault: str | None,
     wall: float,
 ) -> dict[str, Any]:
     initial = history[0].initial_cost if history else float("nan")
@@ -160,6 +159,7 @@ def _report(
         "seed": opts.seed,
         "rollouts": len(history),
         "interrupted": interrupted,
+        "fault": fault,
         "wall_time_s": wall,
         "initial_cost": initial,
         "final_relative_cost": float(rel[-1]) if rel.size else None,

@@ -99,6 +99,8 @@ class LearnerService:
         self._finishing: Rollout | None = None
         self._finish_at = 0.0
         self._plan_sent_at = 0.0
+        self._unsent = False
+        self._unsent_fresh = False  # the unsent plan's version was never published
         self._acked: set[int] = set()
         self._dirty = False
         self._dirty_since = 0.0
@@ -125,8 +127,8 @@ class LearnerService:
                 self.learner.rollouts,
                 self.version,
             )
-            # re-send the plan unless the daemon turns out to be running it (see _tick)
-            self._plan_sent_at = time.monotonic() - self.resend_after + 0.3
+            # offer the plan again (as a new version) unless the daemon is running it
+            self._unsent = self.plan is not None and not self._unsent_fresh
         else:
             self._plan_next()
 
@@ -167,6 +169,17 @@ class LearnerService:
         if self._daemons.poll() and self._daemons.alive and plan is not None and not plan.started:
             self._plan_sent_at = 0.0  # a daemon (re)appeared: offer the plan again now
         if (
+            plan is not None
+            and self._unsent
+            and self.last_state is not None
+            and self._daemons.alive
+        ):
+            st = self.last_state
+            if st.executing and st.version in plan.versions:
+                plan.started, self._unsent = True, False  # a resumed learner: it runs already
+            else:  # the daemon is up and its state reaches us: so will this
+                self._publish_plan(again=self.resumed and not self._unsent_fresh)
+        elif (
             plan is not None
             and self._finishing is None
             and not plan.started
@@ -305,7 +318,11 @@ class LearnerService:
             self.coach.begin_rollout()
         self.version += 1
         self.plan = _Plan(index, mode, {self.version: weights.copy()}, weights)
-        self._publish_plan()
+        if self.last_state is not None and self._daemons.alive:
+            self._publish_plan()
+        else:  # wait until the daemon is seen, or the plan may be lost before routes exist
+            self._save()
+            self._unsent = self._unsent_fresh = True
         log.info(
             "roll-out %d planned: %s, version %d%s",
             index,
@@ -321,6 +338,7 @@ class LearnerService:
             self.version += 1
             plan.versions[self.version] = plan.weights.copy()
         self._save()
+        self._unsent = self._unsent_fresh = False
         self._plan_sent_at = time.monotonic()
         self.bus.send(
             Policy(

@@ -195,9 +195,7 @@ def recognise_stream(
 ) -> Iterator[tuple[str, float]]:
     """Commands (text, seconds of audio when speech ended) from a stream of frames."""
     vad = vad or EnergyVad()
-    n = 0
-    for frame in chunks:
-        n += 1
+    for n, frame in enumerate(chunks, start=1):
         utt = vad.feed(frame)
         if utt is not None:
             text = recogniser.recognise(utt)

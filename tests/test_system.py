@@ -1,0 +1,269 @@
+"""The running system: daemon, learner and clients as real processes over real Zenoh."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+import pytest
+
+from coachd.bus.messages import (
+    Advice,
+    Command,
+    Event,
+    Policy,
+    PolicyAck,
+    Progress,
+    Rollout,
+    State,
+)
+from coachd.bus.schema import encode
+from coachd.bus.session import BusConfig, open_bus
+from coachd.launch.processes import ProcessGroup, coachd_command, free_port
+from coachd.learner.checkpoint import load_checkpoint
+from coachd.learner.setup import learning_setup
+from coachd.learning.experiment import run_viapoint
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+SETUP = learning_setup("sim")
+
+
+class Watcher:
+    """A test's own bus session, collecting everything it hears."""
+
+    def __init__(self, endpoint: str):
+        self.bus = open_bus(BusConfig(endpoint=endpoint), "client", SETUP.dims)
+        self.box = self.bus.mailbox(State, Event, Progress, Policy, PolicyAck, Rollout)
+        self.seen: dict[type, list] = {k: [] for k in (State, Event, Progress, Policy, PolicyAck)}
+        self.seen[Rollout] = []
+
+    def pump(self, seconds: float = 0.05) -> None:
+        end = time.monotonic() + seconds
+        while (msg := self.box.get(max(end - time.monotonic(), 0.0))) is not None:
+            self.seen[type(msg)].append(msg)
+
+    def until(self, predicate, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.pump(0.05)
+            if predicate():
+                return True
+        return False
+
+    @property
+    def state(self) -> State | None:
+        return self.seen[State][-1] if self.seen[State] else None
+
+    def events(self, kind: str) -> list[Event]:
+        return [e for e in self.seen[Event] if e.kind == kind]
+
+    def close(self) -> None:
+        self.bus.close()
+
+
+def _system(tmp_path: Path, *, mode: str = "auto", learner: bool = True, method: str = "hybrid"):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    group = ProcessGroup(tmp_path / "logs")
+    group.start("daemon", coachd_command("daemon", "--mode", mode, "--bus", endpoint))
+    watcher = Watcher(endpoint)
+    assert watcher.until(lambda: watcher.state is not None, 30), "no state from the daemon"
+    if learner:
+        group.start("learner", _learner_cmd(tmp_path, endpoint, method))
+    return group, watcher, endpoint
+
+
+def _learner_cmd(tmp_path: Path, endpoint: str, method: str = "hybrid") -> list[str]:
+    return coachd_command(
+        "learner",
+        "--method",
+        method,
+        "--checkpoint",
+        str(tmp_path / "checkpoint.npz"),
+        "--bus",
+        endpoint,
+    )
+
+
+def test_the_system_learns_the_viapoint_task_like_the_in_process_run(tmp_path: Path) -> None:
+    """The README's first command: ``coachd demo`` (daemon, learner, teacher as processes)."""
+    n = 30
+    proc = subprocess.run(
+        [*coachd_command("demo", "--rollouts", str(n), "--out", str(tmp_path / "run"))],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "95 % reduction" in proc.stdout and "roll-out | cost / initial" in proc.stdout
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["fault"] is None and not summary["interrupted"]
+    assert summary["exit_codes"] == {"teacher": 0, "learner": 0, "daemon": 0}
+    assert summary["rollouts"] == n
+    assert sum(summary["corrections"]) > 0 and "coach" in summary["modes"]
+    bus_rel = summary["final_relative_cost"]
+    local = run_viapoint(SETUP.task, method="hybrid", n_rollouts=n, seed=0)
+    local_rel = local.at_rollout(n)
+    ps_alone = run_viapoint(SETUP.task, method="ps", n_rollouts=n, seed=0).at_rollout(n)
+    # the same order of reduction as in one process, and clearly better than PS alone
+    assert bus_rel <= max(4 * local_rel, 0.15), (bus_rel, local_rel)
+    assert bus_rel < 0.8 * ps_alone, (bus_rel, ps_alone)
+    run = tmp_path / "run"
+    assert (run / "learning_curve.png").stat().st_size > 10_000
+    assert (run / "checkpoint.npz").exists() and (run / "summary.json").exists()
+    daemon = summary["daemon"]
+    assert daemon["fault"] is None and daemon["phase"] == "disarmed"
+
+
+def test_learner_killed_mid_rollout_daemon_holds_and_restart_resumes(tmp_path: Path) -> None:
+    group, w, endpoint = _system(tmp_path)
+    group.start("teacher", coachd_command("advise", "teacher", "--bus", endpoint, "--seed", "3"))
+    try:
+        assert w.until(lambda: len([p for p in w.seen[Progress] if p.completed]) >= 3, 60)
+        # kill -9 while a roll-out executes
+        assert w.until(lambda: w.state.phase == "executing" and w.state.sample > 20, 20)
+        os.kill(group.get("learner").process.pid, signal.SIGKILL)
+        killed_at = time.monotonic()
+        acked = [a.version for a in w.seen[PolicyAck] if a.accepted]
+        assert w.until(lambda: w.events("learner_lost"), 5)
+        # the roll-out ends on checked parameters; then the daemon holds, armed, still
+        assert w.until(lambda: w.state.phase == "armed" and not w.state.learner_alive, 10)
+        held_at = len(w.seen[State])
+        w.pump(2.0)
+        held = w.seen[State][held_at:]
+        assert held and all(s.phase == "armed" for s in held)
+        assert np.ptp([s.q for s in held], axis=0).max() < 1e-3  # nothing moves
+        assert time.monotonic() - killed_at < 15
+        w.pump(0.5)
+        acked = [a.version for a in w.seen[PolicyAck] if a.accepted]
+        arrays, meta = load_checkpoint(tmp_path / "checkpoint.npz")
+        assert meta["version"] >= max(acked)  # nothing acknowledged is missing on disk
+        policies = {p.version: p for p in w.seen[Policy]}
+        plan_versions = {int(k.rsplit(".", 1)[1]) for k in arrays if k.startswith("plan.version.")}
+        for v in plan_versions & set(acked):
+            np.testing.assert_array_equal(arrays[f"plan.version.{v}"], policies[v].weights)
+        done_before = len(meta["history"])
+
+        learner = group.start("learner2", _learner_cmd(tmp_path, endpoint))
+        assert w.until(lambda: w.events("learner_back") and w.state.learner_alive, 20)
+        assert w.until(
+            lambda: (
+                len([p for p in w.seen[Progress] if p.completed and p.rollout > done_before]) >= 2
+            ),
+            60,
+        )
+        after = [p.version for p in w.seen[Policy] if p.version > max(acked)]
+        assert after and min(after) > max(acked)  # versions continue, never reused
+        learner.process.send_signal(signal.SIGINT)
+        learner.process.wait(20)
+        out = json.loads(learner.stdout.read_text())
+        assert out["resumed"] is True and out["rollouts"] >= done_before + 2
+    finally:
+        group.stop_all()
+        w.close()
+
+
+def _garbage_for(kind: type, sender: str) -> list[bytes]:
+    """Malformed, wrong-version, NaN, oversized and wrong-shape payloads of one kind."""
+    bad = [b"\x00\x01 not msgpack", msgpack.packb([1, 2, 3])]
+    ok = {
+        Command: Command(name="arm"),
+        Advice: Advice(h=np.array([1, 0], dtype=np.int8), pressed_at=time.time()),
+        Policy: Policy(
+            version=10**6, rollout=0, mode="ps", correction=False, weights=SETUP.primitive.weights
+        ),
+    }.get(kind)
+    if ok is None:
+        return bad
+    env = msgpack.unpackb(encode(ok, sender, 1, time.time()), raw=False)
+    wrong_version = {**env, "version": 99, "seq": 2}
+    bad.append(msgpack.packb(wrong_version, use_bin_type=True))
+    for field_name, arr in ok.body().items():
+        if isinstance(arr, dict) and "data" in arr:
+            nan = np.frombuffer(arr["data"], dtype=arr["dtype"]).astype(float).copy()
+            if arr["dtype"] == "<f8":
+                nan[0] = np.nan
+                e = {
+                    **env,
+                    "seq": 3,
+                    "body": {**env["body"], field_name: {**arr, "data": nan.tobytes()}},
+                }
+                bad.append(msgpack.packb(e, use_bin_type=True))
+            shape = {**arr, "shape": [s + 1 for s in arr["shape"]]}
+            e = {**env, "seq": 4, "body": {**env["body"], field_name: shape}}
+            bad.append(msgpack.packb(e, use_bin_type=True))
+    if kind.MAX_BYTES <= 1 << 20:
+        bad.append(b"\x00" * (kind.MAX_BYTES + 10))  # oversized
+    return bad
+
+
+def test_malformed_messages_on_every_topic_are_rejected_and_nothing_moves(tmp_path: Path) -> None:
+    group, w, _ = _system(tmp_path, mode="serve")
+    try:
+        assert w.until(lambda: w.state.learner_alive, 20)
+        w.pump(0.5)
+        q0 = w.state.q.copy()
+        sender = w.bus.sender
+        for kind in (Command, Policy, Advice, Rollout, PolicyAck, State):
+            for payload in _garbage_for(kind, sender):
+                w.bus.put_raw(kind, payload)
+        assert w.until(lambda: w.events("message_rejected"), 10)
+        # a well-formed policy that would leave the joint window is refused with the reason
+        wild = SETUP.primitive.weights * 50.0
+        w.bus.send(Policy(version=10**7, rollout=0, mode="ps", correction=False, weights=wild))
+        w.bus.send(Command(name="arm"))
+        assert w.until(lambda: any(a.version == 10**7 for a in w.seen[PolicyAck]), 10)
+        ack = next(a for a in w.seen[PolicyAck] if a.version == 10**7)
+        assert not ack.accepted and ("joint" in ack.reason or "workspace" in ack.reason)
+        w.pump(1.0)
+        assert w.state.phase == "armed" and w.state.fault == ""
+        assert np.abs(w.state.q - q0).max() < 1e-3  # armed and holding: nothing moved
+        assert all(not s.executing for s in w.seen[State])
+        assert group.get("daemon").running and group.get("learner").running
+        detail = w.events("message_rejected")[-1].detail
+        assert "rejected so far" in detail
+    finally:
+        codes = group.stop_all()
+        w.close()
+    learner = json.loads((tmp_path / "logs" / "learner.out").read_text())
+    assert learner["rejected_messages"] >= 10  # advice, roll-out, ack and state garbage
+    log = (tmp_path / "logs" / "learner.log").read_text()
+    assert "advice.h: shape [3], expected [2]" in log and "advice: schema version 99" in log
+    assert codes["daemon"] == 0
+
+
+def test_an_advice_flood_does_not_disturb_the_loop(tmp_path: Path) -> None:
+    group, w, _ = _system(tmp_path, method="coach")
+    try:
+        assert w.until(lambda: any(p.completed for p in w.seen[Progress]), 60)
+        start_rollouts = w.state.rollout
+        sent = 0
+        end = time.monotonic() + 6.0
+        next_t = time.monotonic()
+        h = np.array([1, 0], dtype=np.int8)
+        while time.monotonic() < end:  # 1 kHz, bypassing any client rate limit
+            w.bus.send(Advice(h=h, pressed_at=time.time(), source="other"))
+            sent += 1
+            next_t += 1e-3
+            time.sleep(max(next_t - time.monotonic(), 0.0))
+            if sent % 100 == 0:
+                w.pump(0.0)
+        assert sent >= 4000
+        assert w.until(lambda: w.state.rollout >= start_rollouts + 3, 30)
+        states = w.seen[State]
+        assert all(s.fault == "" for s in states)
+        corrections = [p for p in w.seen[Policy] if p.correction]
+        assert corrections  # the flood was applied, coalesced into few versions
+        assert len(corrections) < sent / 5
+    finally:
+        group.stop_all()
+        w.close()
+    daemon = json.loads((tmp_path / "logs" / "daemon.out").read_text())
+    # a disturbed loop latches a DEADLINE fault after 5 missed deadlines in a row
+    assert daemon["fault"] is None and daemon["phase"] == "disarmed"
+    assert daemon["completed"] >= start_rollouts + 3
