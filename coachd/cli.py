@@ -153,6 +153,12 @@ def build_parser() -> argparse.ArgumentParser:
     learner.add_argument("--seed", type=int, default=0)
     learner.add_argument("--checkpoint", default=None, help="checkpoint file (resumed if present)")
     learner.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")
+    learner.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        help="SCHED_FIFO for the learner's main thread (below the daemon's)",
+    )
     _bus_args(learner)
     learner.set_defaults(func=_learner)
 

@@ -197,3 +197,14 @@ def test_default_session_is_loopback_only() -> None:
     assert daemon.get_json("scouting/multicast/enabled") == "false"
     assert "127.0.0.1" in daemon.get_json("listen/endpoints")
     assert "0.0.0.0" not in client.get_json("listen/endpoints")
+
+
+def test_protocol_doc_is_generated_from_the_declarations() -> None:
+    from pathlib import Path
+
+    from coachd.bus.protocol_doc import render
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+    assert doc.read_text() == render(), (
+        "regenerate: python -m coachd.bus.protocol_doc > docs/protocol.md"
+    )

@@ -69,3 +69,21 @@ def test_checkpoint_write_is_atomic_and_loading_never_unpickles(tmp_path: Path) 
     (tmp_path / "torn.npz").write_bytes(path.read_bytes()[:100])
     with pytest.raises(CheckpointError, match="not a readable checkpoint"):
         load_checkpoint(tmp_path / "torn.npz")
+
+
+def test_correction_journal_survives_a_torn_tail(tmp_path: Path) -> None:
+    from coachd.learner.checkpoint import CorrectionJournal, pack_array, unpack_array
+
+    path = tmp_path / "ck.npz.journal"
+    j = CorrectionJournal(path)
+    for v in (5, 6, 7):
+        j.append({"version": v, "weights": pack_array(np.full((2, 3), float(v)))})
+    j.close()
+    data = path.read_bytes()
+    path.write_bytes(data[:-5])  # a crash in the middle of the last write
+    recs = CorrectionJournal.read(path)
+    assert [r["version"] for r in recs] == [5, 6]
+    np.testing.assert_array_equal(unpack_array(recs[1]["weights"]), np.full((2, 3), 6.0))
+    j = CorrectionJournal(path)
+    j.clear()
+    assert CorrectionJournal.read(path) == []

@@ -85,6 +85,20 @@ class BusConfig:
         return c
 
 
+def key_for(k: Keys, cls: type[Message]) -> str:
+    """The key expression each message kind travels on."""
+    return {
+        State: k.state,
+        Advice: k.advice,
+        Command: k.command,
+        Policy: k.policy,
+        PolicyAck: k.policy_ack,
+        Rollout: k.rollout,
+        Event: k.event,
+        Progress: k.progress,
+    }[cls]
+
+
 def sender_id(role: str) -> str:
     return f"{role}-{socket.gethostname()}-{os.getpid()}-{secrets.token_hex(2)}"
 
@@ -172,10 +186,11 @@ class Mailbox:
         deadline = time.monotonic() + timeout
         while True:
             left = deadline - time.monotonic()
-            if left <= 0:
-                return None
             try:
-                dec, payload = self._queue.get(timeout=left)
+                if left > 0:
+                    dec, payload = self._queue.get(timeout=left)
+                else:
+                    dec, payload = self._queue.get_nowait()
             except queue.Empty:
                 return None
             msg = dec(payload)
@@ -251,17 +266,7 @@ class Bus:
                 self.session = None
 
     def key_for(self, cls: type[Message]) -> str:
-        k = self.keys
-        return {
-            State: k.state,
-            Advice: k.advice,
-            Command: k.command,
-            Policy: k.policy,
-            PolicyAck: k.policy_ack,
-            Rollout: k.rollout,
-            Event: k.event,
-            Progress: k.progress,
-        }[cls]
+        return key_for(self.keys, cls)
 
     def publisher(self, cls: type[Message]) -> Any:
         pub = self._pubs.get(cls)

@@ -1,10 +1,12 @@
 """The daemon's side of the bus, driven by the control loop itself (no threads).
 
-Per loop iteration: :meth:`BusLink.poll` before the cycle (commands, policy
-versions and the learner's liveliness, all from RingChannels with
-``try_recv``; whatever arrives is applied at this cycle boundary), then
-:meth:`BusLink.publish` after it (state every ``state_every`` cycles,
-events on transitions, the roll-out record when one ended, policy acks).
+Per cycle: :meth:`BusLink.poll` right after the robot state is read
+(``DaemonCore.on_cycle_start``: commands, policy versions and the
+learner's liveliness, all from RingChannels with ``try_recv``; whatever
+arrived during the pacing sleep is applied in this cycle), and
+:meth:`BusLink.publish` after the cycle (state every ``state_every``
+cycles, events on transitions, the roll-out record when one ended, policy
+acks).
 
 A policy version is validated by the decoder (shape, finiteness), must be
 newer than the last one from the same learner, and is previewed over its

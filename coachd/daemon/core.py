@@ -3,7 +3,9 @@
 One :meth:`DaemonCore.cycle`, in this order:
 
 1. read the robot state (self-clocked drivers: after pacing to the deadline);
-2. apply what the operator or the learner queued (command, parameter set);
+2. apply what the operator or the learner queued (command, parameter set) —
+   the bus link polls its inboxes here, so whatever arrived during the
+   pacing sleep is used in this very cycle;
 3. executor: primitive sample → joint target;
 4. Ruckig: jerk-limited step toward the target (or toward standstill);
 5. safety gate: clamp, or latch FAULT and decelerate;
@@ -89,6 +91,8 @@ class DaemonCore:
         self.gate = gate
         self.config = config
         self.on_rollout = on_rollout
+        # called each cycle after the robot state is read, before requests are applied
+        self.on_cycle_start: Callable[[], None] | None = None
         n = driver.n_joints
         self.state = JointState.zeros(n)
         self.phase = Phase.DISARMED
@@ -207,6 +211,8 @@ class DaemonCore:
         self.time = self.state.t
         stamps[0] = clock()
 
+        if self.on_cycle_start is not None:  # the bus link: apply what arrived, now
+            self.on_cycle_start()
         if drv.health.faulted and self.phase is not Phase.FAULT:
             f = drv.health.faults[-1]
             self.gate.fault(self.time, SafetyRule.DRIVER, f"{f.kind.value}: {f.message}")

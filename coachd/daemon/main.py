@@ -61,6 +61,7 @@ def run_daemon(
     if bus is not None:
         session = open_bus(bus, "daemon", bus_dims(setup))  # before real-time scheduling
         link = BusLink(session, core, auto=mode == "auto")
+        core.on_cycle_start = link.poll
         forward = core.on_rollout
         core.on_rollout = lambda r: (completed.append(r.completed), forward(r))  # type: ignore[misc]
     else:
@@ -83,8 +84,6 @@ def run_daemon(
                 if cycles_left <= 0:
                     break
                 cycles_left -= 1
-            if link is not None:
-                link.poll()
             if mode == "repeat":
                 if core.phase is Phase.ARMED and core.settled:
                     core.start_rollout()
@@ -119,6 +118,7 @@ def run_daemon(
 
 def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> None:
     """A controlled stop: ramp down with Ruckig, then stop commanding."""
+    core.on_cycle_start = None  # take nothing new from the bus while stopping
     if core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING):
         core.stop()
 

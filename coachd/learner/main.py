@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import signal
@@ -11,6 +12,7 @@ from types import FrameType
 from typing import Any
 
 from coachd.bus.session import BusConfig, open_bus
+from coachd.daemon.realtime import enable_realtime
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import learning_setup
 
@@ -25,6 +27,7 @@ def run_learner(
     checkpoint: Path | None = None,
     rollouts: int | None = None,
     bus: BusConfig | None = None,
+    realtime_priority: int | None = None,
 ) -> dict[str, Any]:
     setup = learning_setup(profile)
     stop = {"requested": False}
@@ -39,11 +42,17 @@ def run_learner(
                 setup, session, method=method, seed=seed, checkpoint=checkpoint
             )
             service.start()
+            # after the session opened: only this thread runs SCHED_FIFO, not Zenoh's
+            notes = enable_realtime(realtime_priority, False) if realtime_priority else []
+            # the libraries' start-up objects are never scanned again: collections stay short
+            gc.collect()
+            gc.freeze()
             while not stop["requested"]:
                 if rollouts is not None and service.rollouts >= rollouts:
                     break
                 service.step(0.02)
-            return {"profile": profile, "method": method, "seed": seed, **service.summary()}
+            summary = {"profile": profile, "method": method, "seed": seed, **service.summary()}
+            return {**summary, "realtime": notes}
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -57,6 +66,7 @@ def main(args: Any) -> int:
         checkpoint=Path(args.checkpoint) if args.checkpoint else None,
         rollouts=args.rollouts,
         bus=BusConfig(endpoint=args.bus or ""),
+        realtime_priority=args.realtime_priority,
     )
     json.dump(result, sys.stdout, indent=1)
     sys.stdout.write("\n")

@@ -33,7 +33,13 @@ import numpy as np
 from coachd.bus.messages import Advice, Command, Policy, PolicyAck, Progress, Rollout, State
 from coachd.bus.session import Bus
 from coachd.errors import ParameterError
-from coachd.learner.checkpoint import load_checkpoint, save_checkpoint
+from coachd.learner.checkpoint import (
+    CorrectionJournal,
+    load_checkpoint,
+    pack_array,
+    save_checkpoint,
+    unpack_array,
+)
 from coachd.learner.setup import LearningSetup
 from coachd.learning.experiment import make_updater
 from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode
@@ -110,6 +116,7 @@ class LearnerService:
         self.stale_records = 0
         self.dropped_advice = 0
         self.resumed = False
+        self._journal_file: CorrectionJournal | None = None
         self._daemons = bus.presence("daemon")
         self._box = bus.mailbox(State, Advice, Rollout, PolicyAck, Command)
         for cls in (Policy, Progress):
@@ -225,7 +232,7 @@ class LearnerService:
             if not self._dirty:
                 self._dirty, self._dirty_since = True, time.monotonic()
         else:
-            self._save()  # after the end: only the final weights [w_m]_T change
+            self._journal(plan, added=None)  # after the end: only [w_m]_T changes
 
     def _publish_correction(self) -> None:
         plan = self.plan
@@ -234,7 +241,7 @@ class LearnerService:
             return
         self.version += 1
         plan.versions[self.version] = plan.weights.copy()
-        self._save()
+        self._journal(plan, added=self.version)  # durable before the daemon can ack it
         self.bus.send(
             Policy(
                 version=self.version,
@@ -432,9 +439,47 @@ class LearnerService:
 
     # -- checkpoint -----------------------------------------------------------------------
 
+    def _journal(self, plan: _Plan, added: int | None) -> None:
+        if self.checkpoint_path is None:
+            return
+        if self._journal_file is None:
+            self._journal_file = CorrectionJournal(self._journal_path)
+        self._journal_file.append(
+            {
+                "plan": min(plan.versions),
+                "version": self.version,
+                "added": added,
+                "weights": pack_array(plan.weights),
+                "nu": pack_array(self.coach.model.nu) if self.coach is not None else None,
+                "corrections": plan.corrections,
+            }
+        )
+
+    def _replay_journal(self) -> None:
+        plan = self.plan
+        assert self.checkpoint_path is not None
+        for rec in CorrectionJournal.read(self._journal_path):
+            if plan is None or rec["plan"] != min(plan.versions) or rec["version"] < self.version:
+                continue  # already in the checkpoint, or of an earlier plan
+            plan.weights = unpack_array(rec["weights"])
+            if rec["added"] is not None:
+                plan.versions[int(rec["added"])] = plan.weights.copy()
+            if rec["nu"] is not None and self.coach is not None:
+                self.coach.model.nu[:] = unpack_array(rec["nu"])
+            plan.corrections = int(rec["corrections"])
+            plan.advised = True
+            self.version = max(self.version, int(rec["version"]))
+
+    @property
+    def _journal_path(self) -> Path:
+        assert self.checkpoint_path is not None
+        return self.checkpoint_path.with_name(self.checkpoint_path.name + ".journal")
+
     def _save(self) -> None:
         if self.checkpoint_path is None:
             return
+        if self._journal_file is None:
+            self._journal_file = CorrectionJournal(self._journal_path)
         arrays = self.learner.state_arrays()
         arrays["carry"] = self.carry
         if self.coach is not None:
@@ -464,6 +509,7 @@ class LearnerService:
             },
         }
         save_checkpoint(self.checkpoint_path, arrays, json.loads(json.dumps(meta)))
+        self._journal_file.clear()  # everything it held is in the checkpoint now
 
     def _restore(self) -> None:
         assert self.checkpoint_path is not None
@@ -502,6 +548,7 @@ class LearnerService:
             )
             if self.coach is not None:
                 self.coach.begin_rollout()
+            self._replay_journal()
         else:
             self._plan_next()
 

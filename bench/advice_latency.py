@@ -1,0 +1,275 @@
+"""Advice-to-motion latency over the bus, the daemon's bus I/O cost, and an advice flood.
+
+    uv run python bench/advice_latency.py            # 1000 advices, then a 30 s 1 kHz flood
+    uv run python bench/advice_latency.py --quick    # 100 advices, 5 s flood
+
+Real processes over Zenoh on loopback: ``coachd daemon --mode auto`` (sim,
+500 Hz, SCHED_FIFO 60 when permitted — how a lab PC runs it) and
+``coachd learner --method coach`` (every roll-out corrected). This process
+is the advice client.
+
+1. **Latency**: while a roll-out executes (roll-out time 0.15–0.40 s, so the
+   credit window holds samples), put one advice, stamped with this clock;
+   the learner credits it, publishes the corrected weights, the daemon
+   previews them, swaps them in at the next cycle boundary and answers
+   with an ack right after that cycle: latency = ack stamp − advice stamp
+   (one machine, one clock). Signs alternate, so the policy stays put.
+2. **Flood**: a separate process puts advice at 1 kHz (no rate limit) for
+   ``--flood-seconds`` while roll-outs run; the daemon's missed deadlines
+   and lateness come from its own timing record.
+
+The daemon's bus I/O per loop iteration (poll + publish, previews
+included) is its ``bus_io`` record. Writes
+``bench/results/latency/{results.json,table.md,latency.png}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from coachd.bus.messages import Advice, Policy, PolicyAck, State
+from coachd.bus.session import BusConfig, open_bus
+from coachd.launch.processes import coachd_command, free_port
+from coachd.learner.setup import learning_setup
+
+OUT = Path(__file__).resolve().parent / "results" / "latency"
+SETUP = learning_setup("sim")
+
+FLOOD = r"""
+import sys, time, numpy as np
+from coachd.bus.messages import Advice
+from coachd.bus.session import BusConfig, open_bus
+from coachd.learner.setup import learning_setup
+endpoint, seconds = sys.argv[1], float(sys.argv[2])
+with open_bus(BusConfig(endpoint=endpoint), "client", learning_setup("sim").dims) as bus:
+    time.sleep(0.5)
+    h, n, t = np.array([1, 0], dtype=np.int8), 0, time.monotonic()
+    end = t + seconds
+    while time.monotonic() < end:
+        h = -h
+        bus.send(Advice(h=h, pressed_at=time.time(), source="other"))
+        n += 1
+        t += 1e-3
+        time.sleep(max(t - time.monotonic(), 0.0))
+    print(n / seconds)
+"""
+
+
+def _start(name: str, argv: list[str], logs: Path) -> subprocess.Popen[bytes]:
+    logs.mkdir(parents=True, exist_ok=True)
+    return subprocess.Popen(
+        argv,
+        stdout=(logs / f"{name}.out").open("wb"),
+        stderr=(logs / f"{name}.log").open("wb"),
+        stdin=subprocess.DEVNULL,
+    )
+
+
+def _system(
+    endpoint: str, logs: Path, priority: int | None, learner_priority: int | None
+) -> list[subprocess.Popen[bytes]]:
+    rt = ["--realtime-priority", str(priority)] if priority else []
+    lrt = ["--realtime-priority", str(learner_priority)] if learner_priority else []
+    ck = ["--checkpoint", str(logs / "checkpoint.npz")]
+    for old in (logs / "checkpoint.npz", logs / "checkpoint.npz.journal"):
+        old.unlink(missing_ok=True)
+    daemon = _start(
+        "daemon", coachd_command("daemon", "--mode", "auto", "--bus", endpoint, *rt), logs
+    )
+    time.sleep(1.5)
+    learner = _start(
+        "learner",
+        coachd_command("learner", "--method", "coach", "--bus", endpoint, *ck, *lrt),
+        logs,
+    )
+    return [daemon, learner]
+
+
+def _stop(procs: list[subprocess.Popen[bytes]], logs: Path) -> dict:
+    for p in reversed(procs):
+        p.send_signal(signal.SIGINT)
+        p.wait(30)
+    return json.loads((logs / "daemon.out").read_text())
+
+
+def measure_latency(
+    n_advice: int, logs: Path, priority: int | None, learner_priority: int | None
+) -> tuple[list[float], dict]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs = _system(endpoint, logs, priority, learner_priority)
+    latencies: list[float] = []
+    learner_ms: list[float] = []  # advice put → corrected policy put by the learner
+    lost = 0
+    try:
+        with open_bus(BusConfig(endpoint=endpoint), "client", SETUP.dims) as bus:
+            box = bus.mailbox(State, Policy, PolicyAck)
+            state: State | None = None
+            corrections: set[int] = set()
+            sign = 1
+            while len(latencies) < n_advice:
+                msg = box.get(0.5)
+                if isinstance(msg, State):
+                    state = msg
+                elif isinstance(msg, Policy) and msg.correction:
+                    corrections.add(msg.version)
+                if state is None or state.phase != "executing":
+                    continue
+                if not 0.15 <= state.rollout_time <= 0.40 or box.pending:
+                    continue
+                sign = -sign
+                t_put = time.time()
+                bus.send(Advice(h=np.array([sign, sign], np.int8), pressed_at=t_put))
+                got = None
+                end = time.monotonic() + 0.1
+                while got is None and time.monotonic() < end:
+                    m = box.get(0.01)
+                    if isinstance(m, Policy) and m.correction:
+                        corrections.add(m.version)
+                        learner_ms.append((m.stamp - t_put) * 1e3)
+                    elif isinstance(m, PolicyAck) and m.accepted and m.version in corrections:
+                        got = m
+                    elif isinstance(m, State):
+                        state = m
+                if got is None:
+                    lost += 1  # e.g. the roll-out ended first
+                else:
+                    latencies.append((got.stamp - t_put) * 1e3)
+                time.sleep(0.02)
+                if len(latencies) % 100 == 0 and latencies:
+                    print(f"  {len(latencies)} advices", file=sys.stderr)
+    finally:
+        daemon = _stop(procs, logs)
+    daemon["unanswered_advice"] = lost
+    daemon["advice_to_learner_policy_ms"] = _pct(learner_ms) if learner_ms else None
+    return latencies, daemon
+
+
+def measure_flood(
+    seconds: float, logs: Path, priority: int | None, learner_priority: int | None
+) -> dict:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    procs = _system(endpoint, logs, priority, learner_priority)
+    try:
+        time.sleep(3.0)  # roll-outs under way
+        flood = subprocess.run(
+            [sys.executable, "-c", FLOOD, endpoint, str(seconds)],
+            capture_output=True,
+            text=True,
+            timeout=seconds + 60,
+            check=True,
+        )
+        rate = float(flood.stdout.strip())
+    finally:
+        daemon = _stop(procs, logs)
+    daemon["flood_rate_hz"] = rate
+    return daemon
+
+
+def _pct(x: list[float]) -> dict[str, float]:
+    a = np.asarray(x)
+    return {
+        "n": int(a.size),
+        "p50": float(np.percentile(a, 50)),
+        "p99": float(np.percentile(a, 99)),
+        "max": float(a.max()),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--advice", type=int, default=1000)
+    ap.add_argument("--flood-seconds", type=float, default=30.0)
+    ap.add_argument("--quick", action="store_true", help="100 advices, 5 s flood")
+    ap.add_argument("--priority", type=int, default=60, help="daemon SCHED_FIFO (0 = none)")
+    ap.add_argument(
+        "--learner-priority", type=int, default=40, help="learner main thread SCHED_FIFO (0 = none)"
+    )
+    ap.add_argument("--out", default=str(OUT))
+    args = ap.parse_args()
+    if args.quick:
+        args.advice, args.flood_seconds = 100, 5.0
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    prio, lprio = args.priority or None, args.learner_priority or None
+    if os.geteuid() != 0:
+        prio = lprio = None  # SCHED_FIFO needs root or LimitRTPRIO
+    lat, d1 = measure_latency(args.advice, out / "logs-latency", prio, lprio)
+    d2 = measure_flood(args.flood_seconds, out / "logs-flood", prio, lprio)
+    res = {
+        "setup": {
+            "profile": "sim",
+            "rate_hz": 500,
+            "daemon_sched_fifo": prio,
+            "learner_sched_fifo": lprio,
+        },
+        "advice_to_motion_ms": _pct(lat),
+        "unanswered_advice": d1["unanswered_advice"],
+        "advice_to_learner_policy_ms": d1["advice_to_learner_policy_ms"],
+        "latency_run": {k: d1[k] for k in ("timing", "bus_io", "rollouts", "fault")},
+        "flood_run": {k: d2[k] for k in ("timing", "bus_io", "rollouts", "fault", "flood_rate_hz")},
+        "raw_latency_ms": lat,
+    }
+    (out / "results.json").write_text(json.dumps(res, indent=1))
+    a, t1, t2 = res["advice_to_motion_ms"], d1["timing"], d2["timing"]
+    b1, b2 = d1["bus_io"], d2["bus_io"]
+    rows = [
+        "| measure | p50 | p99 | max |",
+        "|---|---|---|---|",
+        f"| advice → corrected parameters in the loop (ms, n = {a['n']}) | {a['p50']:.2f} | "
+        f"{a['p99']:.2f} | {a['max']:.2f} |",
+        f"| daemon bus I/O per cycle, latency run (µs) | {b1['p50_us']:.1f} | "
+        f"{b1['p99_us']:.1f} | {b1['max_us']:.0f} |",
+        f"| daemon bus I/O per cycle, flood run (µs) | {b2['p50_us']:.1f} | "
+        f"{b2['p99_us']:.1f} | {b2['max_us']:.0f} |",
+        f"| loop lateness, latency run (µs) | {t1['lateness_p50_us']:.1f} | "
+        f"{t1['lateness_p99_us']:.1f} | {t1['lateness_max_us']:.0f} |",
+        f"| loop lateness, flood run (µs) | {t2['lateness_p50_us']:.1f} | "
+        f"{t2['lateness_p99_us']:.1f} | {t2['lateness_max_us']:.0f} |",
+        "",
+        f"missed deadlines: latency run {t1['missed_deadlines']} of {t1['cycles']} cycles, "
+        f"flood run {t2['missed_deadlines']} of {t2['cycles']} cycles "
+        f"(flood {d2['flood_rate_hz']:.0f} advices/s for {args.flood_seconds:.0f} s); "
+        f"unanswered advices {d1['unanswered_advice']}; SCHED_FIFO daemon {prio}, "
+        f"learner main thread {lprio}",
+    ]
+    lp = res["advice_to_learner_policy_ms"]
+    if lp:
+        rows.insert(
+            3,
+            f"| of which advice → learner's corrected policy put (ms) | {lp['p50']:.2f} | "
+            f"{lp['p99']:.2f} | {lp['max']:.2f} |",
+        )
+    table = "\n".join(rows)
+    (out / "table.md").write_text(table + "\n")
+    _plot(out / "latency.png", lat)
+    print(table)
+
+
+def _plot(path: Path, lat: list[float]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), dpi=120)
+    ax.hist(lat, bins=60, color="tab:blue")
+    ax.axvline(np.percentile(lat, 99), color="tab:red", ls="--", label="p99")
+    ax.set_xlabel("advice put → corrected parameters used by the loop (ms)")
+    ax.set_ylabel("advices")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
