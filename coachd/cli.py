@@ -27,10 +27,12 @@ def _demo(args: argparse.Namespace) -> int:
         return 0
     from coachd.launch.demo import DemoOptions, format_summary, run_system_demo
 
+    letters = args.task == "letters"
     summary = run_system_demo(
         DemoOptions(
             Path(args.out),
-            rollouts=args.rollouts or 40,
+            profile=f"sim-letters-{args.letter}" if letters else "sim",
+            rollouts=args.rollouts or (8 if letters else 40),
             seed=args.seed,
             method=args.method,
             endpoint=args.bus or "",
@@ -108,9 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
         "demo",
         help="the whole system: daemon, learner and simulated teacher learn the via-point task",
     )
-    demo.add_argument("--rollouts", type=int, default=None, help="default 40 (150 in-process)")
+    demo.add_argument(
+        "--rollouts", type=int, default=None, help="default 40, letters 8 (in-process 150)"
+    )
     demo.add_argument("--seed", type=int, default=0)
-    demo.add_argument("--method", choices=("hybrid", "ps", "coach"), default="hybrid")
+    demo.add_argument("--task", choices=("viapoint", "letters"), default="viapoint")
+    demo.add_argument("--letter", default="a", help="with --task letters: the letter to draw")
+    demo.add_argument(
+        "--method", choices=("hybrid", "ps", "coach"), default=None, help="default: the task's"
+    )
     demo.add_argument("--out", default="runs/demo", help="run folder")
     _bus_args(demo)
     demo.add_argument(
@@ -149,7 +157,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     learner = sub.add_parser("learner", help="run the learner process (COACH / PS / hybrid)")
     learner.add_argument("--profile", default="sim")
-    learner.add_argument("--method", choices=("hybrid", "ps", "coach"), default="hybrid")
+    learner.add_argument(
+        "--method",
+        choices=("hybrid", "ps", "coach"),
+        default=None,
+        help="default: hybrid (via-point), coach (letters, as in the paper)",
+    )
     learner.add_argument("--seed", type=int, default=0)
     learner.add_argument("--checkpoint", default=None, help="checkpoint file (resumed if present)")
     learner.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")

@@ -17,11 +17,20 @@ import numpy as np
 from coachd.bus.schema import Dims
 from coachd.daemon.core import LoopConfig
 from coachd.daemon.setup import MotionLimits, SimSetup, bus_dims
+from coachd.drivers.mujoco_sim import MujocoParams
 from coachd.errors import ParameterError
 from coachd.learning.dmp import DMP
+from coachd.learning.promp import ProMP
+from coachd.learning.tasks.letters import (
+    DrawingArm,
+    LetterTask,
+    demonstrated_policy,
+    planar_drawing_arm,
+    to_task_frame,
+)
 from coachd.learning.tasks.viapoint import ViaPointTask
 from coachd.learning.trajectory import Demonstration, min_jerk
-from coachd.robots.models import iiwa14, planar_arm, ur5
+from coachd.robots.models import iiwa14, planar_arm, planar_arm_3dof, ur5
 
 IIWA_HOME = (0.0, 0.5, 0.0, -1.2, 0.0, 0.8, 0.0)
 UR5_HOME = (0.0, -1.2, 1.5, -1.8, -1.57, 0.0)
@@ -82,9 +91,37 @@ def sim_profile(name: str, *, rate: float | None = None, pace: bool = True) -> S
         # sim-ur5 on a UR e-Series controller (or ``coachd emulate ur``) over RTDE at 500 Hz
         base = sim_profile("sim-ur5", rate=rate or 500.0, pace=pace)
         return replace(base, driver="ur_rtde", driver_params={"host": "127.0.0.1"})
+    if name == "sim-letters" or name.startswith("sim-letters-"):
+        # §6.1: the 3-DoF planar arm draws a letter (default "a"), Cartesian ProMP + IK, 100 Hz
+        char = name.removeprefix("sim-letters").removeprefix("-") or "a"
+        task, arm, policy = letter_setup(char)
+        period = task.dt
+        v, a, j = 3.0, 30.0, 1000.0
+        box = (arm.centre[0] - 0.3, arm.centre[1] - 0.3, -0.1)
+        top = (arm.centre[0] + 0.3, arm.centre[1] + 0.3, 0.1)
+        return SimSetup(
+            planar_arm_3dof(),
+            to_task_frame(policy, arm),
+            "cartesian",
+            MotionLimits(v, a, j, box, top),
+            LoopConfig(period, pace=pace),
+            mujoco=MujocoParams(substeps=20),
+            initial_q=tuple(arm.seed.tolist()),
+        )
     raise ParameterError(
-        f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5, iiwa-fri, ur5-rtde"
+        f"unknown profile {name!r}; built in: sim, sim-iiwa, sim-ur5, iiwa-fri, ur5-rtde, "
+        "sim-letters[-CHAR]"
     )
+
+
+def letter_setup(char: str) -> tuple[LetterTask, DrawingArm, ProMP]:
+    """The letter task, the drawing arm and the demonstrated policy (letter units, seeded)."""
+    task = LetterTask(char)
+    try:
+        task.reference_path  # noqa: B018 — raises for a glyph the font lacks
+    except Exception as exc:
+        raise ParameterError(f"no letter {char!r} in the Hershey cursive font ({exc})") from exc
+    return task, planar_drawing_arm(), demonstrated_policy(task, seed=ord(char))
 
 
 def with_loop(setup: SimSetup, **changes: object) -> SimSetup:

@@ -11,6 +11,7 @@ folder and prints it. Ctrl-C stops the same way.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -31,7 +32,7 @@ class DemoOptions:
     profile: str = "sim"
     rollouts: int = 40
     seed: int = 0
-    method: str = "hybrid"
+    method: str | None = None  # None: the task's default (hybrid; COACH for letters)
     endpoint: str = ""  # "" → a free loopback port of its own
     progress_bar: bool = True
     timeout: float = 900.0
@@ -44,6 +45,7 @@ def run_system_demo(opts: DemoOptions) -> dict[str, Any]:
     bus_args = ["--bus", endpoint]
     group = ProcessGroup(out / "logs")
     setup = learning_setup(opts.profile)
+    opts = dataclasses.replace(opts, method=opts.method or setup.default_method)
     history: list[Progress] = []
     events: list[str] = []
     interrupted = False
@@ -65,7 +67,7 @@ def run_system_demo(opts: DemoOptions) -> dict[str, Any]:
                     "--profile",
                     opts.profile,
                     "--method",
-                    opts.method,
+                    str(opts.method),
                     "--seed",
                     str(opts.seed),
                     "--rollouts",

@@ -22,7 +22,7 @@ log = logging.getLogger("coachd.learner")
 def run_learner(
     profile: str,
     *,
-    method: str = "hybrid",
+    method: str | None = None,
     seed: int = 0,
     checkpoint: Path | None = None,
     rollouts: int | None = None,
@@ -30,6 +30,7 @@ def run_learner(
     realtime_priority: int | None = None,
 ) -> dict[str, Any]:
     setup = learning_setup(profile)
+    method = method or setup.default_method
     stop = {"requested": False}
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

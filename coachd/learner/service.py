@@ -210,7 +210,7 @@ class LearnerService:
             plan.started = True
         if st.phase == "executing" and plan.mode is RolloutMode.COACH and self.coach is not None:
             i = min(max(st.sample - 1, 0), self.primitive.n_samples - 1)  # the sample just run
-            out = st.q_target if self.setup.space == "joint" else st.x_task
+            out = st.q_target if self.setup.space == "joint" else self.setup.to_task(st.x_task)
             self.coach.record(st.rollout_time, self.primitive.features[i], out)
 
     def _on_advice(self, adv: Advice) -> None:
@@ -248,7 +248,7 @@ class LearnerService:
                 rollout=plan.index,
                 mode=plan.mode.value,
                 correction=True,
-                weights=plan.weights,
+                weights=self.setup.to_robot_weights(plan.weights),
             )
         )
 
@@ -353,7 +353,7 @@ class LearnerService:
                 rollout=plan.index,
                 mode=plan.mode.value,
                 correction=False,
-                weights=plan.weights,
+                weights=self.setup.to_robot_weights(plan.weights),
             )
         )
 
@@ -395,7 +395,9 @@ class LearnerService:
         self._plan_next()
 
     def _executed_path(self, rec: Rollout, executed: np.ndarray) -> np.ndarray:
-        return rec.q_target[executed] if self.setup.space == "joint" else rec.x_task[executed]
+        if self.setup.space == "joint":
+            return rec.q_target[executed]
+        return self.setup.to_task(rec.x_task[executed])
 
     def _policy_cost(self, weights: np.ndarray) -> float:
         return float(self.setup.task.evaluate(self.primitive.rollout(weights)).total)

@@ -2,7 +2,8 @@
 
 It watches the daemon's state stream (the task-space target, at the state
 rate), judges it against the task's reference with the learning library's
-:class:`~coachd.learning.teachers.ViaPointTeacher`, and presses after its
+:class:`~coachd.learning.teachers.SimulatedTeacher` of the task (via-point or
+path), and presses after its
 reaction delay: the press is stamped with the wall-clock instant the
 simulated person presses, and is sent when the state stream reaches it.
 """
@@ -14,12 +15,15 @@ import json
 import logging
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from coachd.bus.messages import Event, Progress, State
 from coachd.bus.session import BusConfig, open_bus
 from coachd.learner.setup import learning_setup
-from coachd.learning.teachers import TeacherConfig, ViaPointTeacher
+from coachd.learning.teachers import SimulatedTeacher, TeacherConfig
 from coachd.tools.advice_client import AdviceClient, RateLimit
 
 log = logging.getLogger("coachd.teacher")
@@ -28,8 +32,15 @@ log = logging.getLogger("coachd.teacher")
 class BusTeacher:
     """Turns the state stream into presses; one episode per executed roll-out."""
 
-    def __init__(self, client: AdviceClient, teacher: ViaPointTeacher, reference: object):
+    def __init__(
+        self,
+        client: AdviceClient,
+        teacher: SimulatedTeacher,
+        reference: object,
+        to_task: Callable[[np.ndarray], np.ndarray] = lambda x: x,
+    ):
         self.client = client
+        self.to_task = to_task
         self.teacher = teacher
         self.reference = reference
         self.episodes = 0
@@ -43,7 +54,7 @@ class BusTeacher:
         self._executing = st.phase == "executing"
         if self.episodes == 0:
             return
-        advice = self.teacher.observe(st.rollout_time, st.x_task, self.reference)
+        advice = self.teacher.observe(st.rollout_time, self.to_task(st.x_task), self.reference)
         if advice is not None:
             pressed_at = st.stamp + (advice.t - st.rollout_time)
             if self.client.advise(advice.h.astype(int), pressed_at):
@@ -61,9 +72,10 @@ def run_teacher(
 ) -> dict[str, Any]:
     setup = learning_setup(profile)
     cfg = dataclasses.replace(config or setup.settings.teacher, seed=seed + 10_000)
+    judge = setup.make_teacher(cfg)
     with open_bus(bus or BusConfig(), "client", setup.dims) as session:
         client = AdviceClient(session, "teacher", RateLimit(rate=50.0, burst=10))
-        teacher = BusTeacher(client, ViaPointTeacher(cfg), setup.task.reference)
+        teacher = BusTeacher(client, judge, setup.task.reference, setup.to_task)
         box = session.mailbox(State, Progress, Event)
         end = None if duration is None else time.monotonic() + duration
         try:

@@ -244,3 +244,26 @@ class LetterTask(Task):
         steps = np.zeros(trajectory.t.shape[0])
         steps[-1] = err
         return CostBreakdown(steps, {"dtw_error": steps})
+
+
+def demonstrated_policy(
+    task: LetterTask, n_demos: int = 5, seed: int = 0, noise: DemoNoise | None = None
+) -> ProMP:
+    """The letter policy a person would start from: fit to seeded synthetic demonstrations."""
+    rng = np.random.default_rng(seed)
+    demos = [
+        synthetic_demonstration(task.reference_path, rng, task.duration, noise)
+        for _ in range(n_demos)
+    ]
+    return task.fit_policy(demos)
+
+
+def to_task_frame(policy: ProMP, arm: DrawingArm) -> ProMP:
+    """The same policy in the arm's task coordinates (metres).
+
+    The ProMP basis is normalised (Σ g = 1), so x' = c + s·x is exactly the
+    policy with weights c + s·w.
+    """
+    out = ProMP(policy.layout.dims, duration=policy.duration, dt=policy.dt, n_basis=policy.n_basis)
+    out.weights = arm.centre[: policy.n_dims, None] + arm.scale * policy.weights
+    return out
