@@ -117,13 +117,15 @@ def measure_latency(
             sign = 1
             while len(latencies) < n_advice:
                 msg = box.get(0.5)
-                if isinstance(msg, State):
-                    state = msg
-                elif isinstance(msg, Policy) and msg.correction:
-                    corrections.add(msg.version)
+                while msg is not None:  # catch up: act on the freshest state
+                    if isinstance(msg, State):
+                        state = msg
+                    elif isinstance(msg, Policy) and msg.correction:
+                        corrections.add(msg.version)
+                    msg = box.get(0.0)
                 if state is None or state.phase != "executing":
                     continue
-                if not 0.15 <= state.rollout_time <= 0.40 or box.pending:
+                if not 0.15 <= state.rollout_time <= 0.40:
                     continue
                 sign = -sign
                 t_put = time.time()
@@ -143,7 +145,7 @@ def measure_latency(
                     lost += 1  # e.g. the roll-out ended first
                 else:
                     latencies.append((got.stamp - t_put) * 1e3)
-                time.sleep(0.02)
+                time.sleep(0.01)
                 if len(latencies) % 100 == 0 and latencies:
                     print(f"  {len(latencies)} advices", file=sys.stderr)
     finally:

@@ -267,3 +267,20 @@ def test_an_advice_flood_does_not_disturb_the_loop(tmp_path: Path) -> None:
     # a disturbed loop latches a DEADLINE fault after 5 missed deadlines in a row
     assert daemon["fault"] is None and daemon["phase"] == "disarmed"
     assert daemon["completed"] >= start_rollouts + 3
+
+
+def test_the_system_refines_a_letter_with_coach_over_the_bus(tmp_path: Path) -> None:
+    """``coachd demo --task letters``: the simulated person corrects the drawing of "a"."""
+    proc = subprocess.run(
+        coachd_command("demo", "--task", "letters", "--rollouts", "4", "--out", str(tmp_path)),
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["profile"] == "sim-letters-a" and s["method"] == "coach"
+    assert s["rollouts"] == 4 and s["fault"] is None
+    assert all(m == "coach" for m in s["modes"]) and sum(s["corrections"]) > 10
+    rel = s["relative_cost"]
+    assert rel[-1] < 0.85 and rel[-1] < rel[0]  # the DTW error of the drawn letter went down

@@ -78,9 +78,15 @@ def run_teacher(
         teacher = BusTeacher(client, judge, setup.task.reference, setup.to_task)
         box = session.mailbox(State, Progress, Event)
         end = None if duration is None else time.monotonic() + duration
+        show = sys.stderr.isatty()  # a status line for a person; none in the demo's logs
+        last_status = 0.0
         try:
             while end is None or time.monotonic() < end:
                 msg = box.get(0.1)
+                if show and time.monotonic() - last_status > 0.5:
+                    last_status = time.monotonic()
+                    sys.stderr.write("\r\x1b[K" + client.status_line())
+                    sys.stderr.flush()
                 if isinstance(msg, State):
                     teacher.on_state(msg)
                 elif msg is not None:
