@@ -49,6 +49,9 @@ from coachd.learning.trajectory import Trajectory
 log = logging.getLogger("coachd.learner")
 METHODS = ("hybrid", "ps", "coach")
 MAX_REJECTIONS = 10  # refused plans in a row before falling back to the mean
+# corrections go out at once, but at most this often: a flood of advice is applied in
+# full and published as one version per interval (each version costs the daemon a preview)
+MIN_CORRECTION_INTERVAL = 0.005
 
 
 @dataclass
@@ -109,7 +112,7 @@ class LearnerService:
         self._unsent_fresh = False  # the unsent plan's version was never published
         self._acked: set[int] = set()
         self._dirty = False
-        self._dirty_since = 0.0
+        self._last_correction = 0.0
         self.rejected_plans = 0
         self._consecutive_rejections = 0
         self._accepted_carry = p.weights.copy()
@@ -146,13 +149,13 @@ class LearnerService:
     def step(self, timeout: float = 0.02) -> None:
         """Handle what arrived within ``timeout`` s, then the timers."""
         msg = self._box.get(timeout)
+        budget = time.monotonic() + 0.002  # a flood must not starve the timers and flushes
         while msg is not None:
             self._dispatch(msg)
-            msg = self._box.get(0.0) if self._box_pending() else None
+            if time.monotonic() > budget:
+                break
+            msg = self._box.get(0.0)
         self._tick()
-
-    def _box_pending(self) -> bool:
-        return self._box.pending
 
     def _dispatch(self, msg: object) -> None:
         if isinstance(msg, State):
@@ -168,7 +171,8 @@ class LearnerService:
 
     def _tick(self) -> None:
         now = time.monotonic()
-        if self._dirty and (not self._box_pending() or now - self._dirty_since > 0.005):
+        if self._dirty and now - self._last_correction >= MIN_CORRECTION_INTERVAL:
+            self._last_correction = now
             self._publish_correction()
         if self._finishing is not None and now >= self._finish_at:
             self._finish()
@@ -229,8 +233,7 @@ class LearnerService:
         plan.weights = plan.weights + outcome.delta_w
         plan.corrections += 1
         if self._finishing is None and st.phase == "executing":  # the daemon uses it at once
-            if not self._dirty:
-                self._dirty, self._dirty_since = True, time.monotonic()
+            self._dirty = True
         else:
             self._journal(plan, added=None)  # after the end: only [w_m]_T changes
 
