@@ -284,3 +284,20 @@ def test_the_system_refines_a_letter_with_coach_over_the_bus(tmp_path: Path) -> 
     assert all(m == "coach" for m in s["modes"]) and sum(s["corrections"]) > 10
     rel = s["relative_cost"]
     assert rel[-1] < 0.85 and rel[-1] < rel[0]  # the DTW error of the drawn letter went down
+
+
+def test_ctrl_c_stops_the_demo_cleanly(tmp_path: Path) -> None:
+    proc = subprocess.Popen(
+        coachd_command("demo", "--rollouts", "40", "--out", str(tmp_path)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    time.sleep(10.0)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err[-2000:]
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["interrupted"] and s["exit_codes"] == {"teacher": 0, "learner": 0, "daemon": 0}
+    assert s["daemon"]["phase"] == "disarmed" and s["daemon"]["fault"] is None
+    assert "(interrupted)" in out

@@ -23,6 +23,7 @@ import numpy as np
 from coachd.bus.messages import Event, Progress
 from coachd.bus.session import BusConfig, open_bus
 from coachd.launch.processes import ProcessGroup, coachd_command, free_port
+from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 
 
@@ -39,6 +40,11 @@ class DemoOptions:
 
 
 def run_system_demo(opts: DemoOptions) -> dict[str, Any]:
+    with interrupt_on_signals():
+        return _run(opts)
+
+
+def _run(opts: DemoOptions) -> dict[str, Any]:
     out = opts.out
     out.mkdir(parents=True, exist_ok=True)
     endpoint = opts.endpoint or f"tcp/127.0.0.1:{free_port()}"

@@ -21,6 +21,7 @@ from evdev import ecodes
 
 from coachd.bus.session import BusConfig, open_bus
 from coachd.errors import ParameterError
+from coachd.launch.signals import interrupt_on_signals
 from coachd.tools.advice_client import AdviceClient
 from coachd.validation import check_range, from_mapping
 
@@ -199,6 +200,11 @@ def run_gamepad(
 
 
 def main(args: Any) -> int:
+    with interrupt_on_signals():
+        return _main(args)
+
+
+def _main(args: Any) -> int:
     from coachd.daemon.profiles import profile_dims
 
     mapping = GamepadMapping.from_yaml(Path(args.mapping)) if args.mapping else GamepadMapping()

@@ -26,6 +26,7 @@ import numpy as np
 from coachd.bus.messages import Event, Progress, State
 from coachd.bus.schema import Dims
 from coachd.bus.session import BusConfig, open_bus
+from coachd.launch.signals import interrupt_on_signals
 from coachd.tools.advice_client import AdviceClient
 
 # key → (axis, sign); arrow keys arrive as escape sequences
@@ -140,6 +141,8 @@ def run_keyboard(bus: BusConfig, dims: Dims, *, fd: int | None = None) -> dict[s
                     line = client.status_line() + (f" | last: {last}" if last else "")
                     out.write("\r\x1b[K" + line[:200])
                     out.flush()
+        except KeyboardInterrupt:
+            pass
         finally:
             if saved is not None:
                 termios.tcsetattr(fd, termios.TCSADRAIN, saved)
@@ -149,6 +152,11 @@ def run_keyboard(bus: BusConfig, dims: Dims, *, fd: int | None = None) -> dict[s
 
 
 def main(args: Any) -> int:
+    with interrupt_on_signals():
+        return _main(args)
+
+
+def _main(args: Any) -> int:
     from coachd.daemon.profiles import profile_dims
 
     dims = profile_dims(args.profile)

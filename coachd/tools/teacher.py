@@ -22,6 +22,7 @@ import numpy as np
 
 from coachd.bus.messages import Event, Progress, State
 from coachd.bus.session import BusConfig, open_bus
+from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig
 from coachd.tools.advice_client import AdviceClient, RateLimit
@@ -99,6 +100,11 @@ def run_teacher(
 
 
 def main(args: Any) -> int:
+    with interrupt_on_signals():
+        return _main(args)
+
+
+def _main(args: Any) -> int:
     result = run_teacher(
         args.profile,
         seed=args.seed,

@@ -26,6 +26,7 @@ import numpy as np
 
 from coachd.bus.session import BusConfig, open_bus
 from coachd.errors import ParameterError
+from coachd.launch.signals import interrupt_on_signals
 from coachd.tools.advice_client import AdviceClient
 
 log = logging.getLogger("coachd.voice")
@@ -245,6 +246,11 @@ def run_voice(
 
 
 def main(args: Any) -> int:
+    with interrupt_on_signals():
+        return _main(args)
+
+
+def _main(args: Any) -> int:
     import json
 
     from coachd.daemon.profiles import profile_dims
