@@ -76,6 +76,13 @@ def _advise(args: argparse.Namespace) -> int:
     return int(module.main(args))
 
 
+def _record(args: argparse.Namespace) -> int:
+    from coachd.viz.main import main as record_main
+
+    _logging(30)
+    return record_main(args)
+
+
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--bus",
@@ -203,6 +210,15 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _bus_args(voice)
     voice.set_defaults(func=_advise, module="voice")
+
+    record = sub.add_parser("record", help="log everything on the bus to Rerun")
+    record.add_argument("--profile", default="sim")
+    record.add_argument("--save", default=None, help="write an .rrd file (default when no viewer)")
+    record.add_argument("--viewer", action="store_true", help="spawn the native Rerun viewer")
+    record.add_argument("--connect", default=None, metavar="URL", help="stream to a viewer")
+    record.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    _bus_args(record)
+    record.set_defaults(func=_record)
 
     emulate = sub.add_parser("emulate", help="robot-side protocol emulators")
     emulators = emulate.add_subparsers(dest="emulator", required=True)

@@ -103,7 +103,7 @@ def test_the_system_learns_the_viapoint_task_like_the_in_process_run(tmp_path: P
     assert "95 % reduction" in proc.stdout and "roll-out | cost / initial" in proc.stdout
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert summary["fault"] is None and not summary["interrupted"]
-    assert summary["exit_codes"] == {"teacher": 0, "learner": 0, "daemon": 0}
+    assert set(summary["exit_codes"].values()) == {0}
     assert summary["rollouts"] == n
     assert sum(summary["corrections"]) > 0 and "coach" in summary["modes"]
     bus_rel = summary["final_relative_cost"]
@@ -298,6 +298,6 @@ def test_ctrl_c_stops_the_demo_cleanly(tmp_path: Path) -> None:
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["interrupted"] and s["exit_codes"] == {"teacher": 0, "learner": 0, "daemon": 0}
+    assert s["interrupted"] and set(s["exit_codes"].values()) == {0}
     assert s["daemon"]["phase"] == "disarmed" and s["daemon"]["fault"] is None
     assert "(interrupted)" in out

@@ -36,6 +36,7 @@ class DemoOptions:
     method: str | None = None  # None: the task's default (hybrid; COACH for letters)
     endpoint: str = ""  # "" → a free loopback port of its own
     progress_bar: bool = True
+    record: bool = True  # the Rerun recorder, writing recording.rrd into the run folder
     timeout: float = 900.0
 
 
@@ -66,6 +67,26 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
             daemons = bus.presence("daemon")
             box = bus.mailbox(Progress, Event)
             _await(lambda: daemons.poll() or daemons.alive, 30.0, group, "daemon")
+            if opts.record:
+                group.start(
+                    "recorder",
+                    coachd_command(
+                        "record",
+                        "--profile",
+                        opts.profile,
+                        "--save",
+                        str(out / "recording.rrd"),
+                        *bus_args,
+                    ),
+                )
+                recorders = bus.presence("recorder")
+                _await(
+                    lambda: recorders.poll() or recorders.alive,
+                    30.0,
+                    group,
+                    "recorder",
+                    optional=True,
+                )
             group.start(
                 "learner",
                 coachd_command(
@@ -130,10 +151,14 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
     return _report(opts, out, history, events, codes, interrupted, fault, time.monotonic() - t0)
 
 
-def _await(predicate: Any, timeout: float, group: ProcessGroup, name: str) -> None:
+def _await(
+    predicate: Any, timeout: float, group: ProcessGroup, name: str, *, optional: bool = False
+) -> None:
     end = time.monotonic() + timeout
     while not predicate():
         if not group.get(name).running:
+            if optional:  # e.g. no Rerun: the rest of the system runs without a recording
+                return
             raise RuntimeError(f"{name} exited early; see {group.get(name).stderr}")
         if time.monotonic() > end:
             raise RuntimeError(f"{name} did not come up within {timeout:.0f} s")
@@ -176,6 +201,7 @@ def _report(
         "modes": [h.mode for h in history],
         "relative_cost": rel.tolist(),
         "exit_codes": codes,
+        "recording": str(out / "recording.rrd") if (out / "recording.rrd").exists() else None,
         "daemon": None
         if daemon is None
         else {k: daemon.get(k) for k in ("rollouts", "completed", "phase", "fault", "bus_io")},
@@ -249,4 +275,6 @@ def format_summary(s: dict[str, Any]) -> str:
             f"fault {d.get('fault')}"
         )
     lines.append(f"exit codes: {s['exit_codes']}")
+    if s.get("recording"):
+        lines.append(f"recording: {s['recording']} (rerun {s['recording']})")
     return "\n".join(lines)

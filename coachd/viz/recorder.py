@@ -1,0 +1,217 @@
+"""``coachd record``: everything on the bus, logged to Rerun (a file, a viewer, or both).
+
+A separate process (DESIGN.md "Recorder"): the control loop never imports
+Rerun. Entities, and the timelines ``wall`` (sender's clock), ``rollout``
+(index) and ``rollout_time`` (s since the roll-out's execution began):
+
+* ``robot/arm`` — the kinematic chain (joint origins to the tool) from the
+  measured joints; ``robot/tool_path/current`` and ``…/previous`` — where the
+  tool went in this and the last roll-out; ``robot/reference`` — the
+  via-point or the letter; ``robot/advice`` — an arrow at the tool for each
+  press, along the advised task axes;
+* ``joints/measured|target|command`` — one series per joint;
+  ``loop/lateness_us``; ``events`` — transitions, faults, refusals;
+* ``learning/policy_cost`` (relative to the initial), ``learning/rollout_cost``,
+  ``learning/corrections``, ``learning/coach`` (1 for a COACH roll-out, 0 PS),
+  ``learning/version`` — per roll-out, so the learning curve grows live.
+
+The default sink is an ``.rrd`` file (memory stays flat; a gRPC sink with no
+viewer grows without bound). State arrives at ~100 Hz; the arm is drawn from
+every ``draw_every``-th state.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from coachd.bus.messages import Advice, Event, Progress, Rollout, State
+from coachd.learner.setup import LearningSetup
+from coachd.robots.kinematics import Kinematics
+
+log = logging.getLogger("coachd.record")
+ADVICE_ARROW = 0.05  # m per unit of advice
+VIEWER_PORT = 9876
+
+
+def blueprint() -> Any:
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(origin="robot", name="robot"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="learning", name="learning curve"),
+                rrb.TimeSeriesView(origin="joints", name="joints"),
+                rrb.TimeSeriesView(origin="loop", name="loop lateness (µs)"),
+                rrb.TextLogView(origin="events", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RerunLogger:
+    """Bus messages → Rerun entities. Pure logging; the caller owns the recording."""
+
+    def __init__(self, rec: Any, setup: LearningSetup, kinematics: Kinematics, draw_every: int = 3):
+        import rerun as rr
+
+        self.rr = rr
+        self.rec = rec
+        self.setup = setup
+        self.kin = kinematics
+        self.draw_every = draw_every
+        self._states = 0
+        self._path: list[np.ndarray] = []
+        self._rollout = -1
+        self._last_state: State | None = None
+        self._tool = np.zeros(3)
+        n = kinematics.n_joints
+        names = [f"q{i}" for i in range(n)]
+        for series in ("measured", "target", "command"):
+            rec.log(
+                f"joints/{series}",
+                rr.SeriesLines(names=[f"{s} {series}" for s in names]),
+                static=True,
+            )
+        rec.log("loop/lateness_us", rr.SeriesLines(names=["lateness"]), static=True)
+        for name in ("policy_cost", "rollout_cost", "corrections", "coach", "version"):
+            rec.log(f"learning/{name}", rr.SeriesPoints(names=[name]), static=True)
+        self._log_reference()
+
+    # -- geometry ------------------------------------------------------------------
+
+    def _chain(self, q: np.ndarray) -> np.ndarray:
+        """Joint origins and the tool, world frame: the arm as a line strip."""
+        m, d = self.kin.model, self.kin.data
+        pin.forwardKinematics(m, d, q)
+        pts = [d.oMi[j].translation.copy() for j in range(1, m.njoints)]
+        pts.append(pin.updateFramePlacement(m, d, self.kin.frame_id).translation.copy())
+        return np.array(pts)
+
+    def _robot_point(self, x_task: np.ndarray) -> np.ndarray:
+        p = np.zeros(3)
+        axes = self.kin.task_axes
+        p[list(axes)] = x_task
+        return p
+
+    def _log_reference(self) -> None:
+        rr, task = self.rr, self.setup.task
+        ref = task.reference
+        if hasattr(ref, "point"):  # via-point
+            pt = self._robot_point(np.asarray(ref.point))
+            self.rec.log(
+                "robot/reference", rr.Points3D([pt], radii=0.02, colors=[0, 200, 0]), static=True
+            )
+        elif hasattr(ref, "points"):  # a path (letter), in the task's units
+            pts = np.array([self._robot_point(self._to_robot(p)) for p in ref.points])
+            self.rec.log("robot/reference", rr.LineStrips3D([pts], colors=[0, 200, 0]), static=True)
+
+    def _to_robot(self, x: np.ndarray) -> np.ndarray:
+        s = self.setup
+        return x if s.offset is None else s.offset + s.scale * np.asarray(x)
+
+    # -- messages --------------------------------------------------------------------
+
+    def _times(self, stamp: float, rollout: int, rollout_time: float | None) -> None:
+        rec = self.rec
+        rec.set_time("wall", timestamp=stamp)
+        rec.set_time("rollout", sequence=rollout)
+        if rollout_time is not None:
+            rec.set_time("rollout_time", duration=rollout_time)
+
+    def on_state(self, st: State) -> None:
+        rr, rec = self.rr, self.rec
+        self._last_state = st
+        self._times(st.stamp, st.rollout, st.rollout_time)
+        rec.log("joints/measured", rr.Scalars(st.q))
+        rec.log("joints/target", rr.Scalars(st.q_target))
+        rec.log("joints/command", rr.Scalars(st.q_command))
+        rec.log("loop/lateness_us", rr.Scalars(st.lateness_us))
+        if st.rollout != self._rollout and st.phase == "executing":
+            self._rollout = st.rollout
+            self._path = []
+        if self._states % self.draw_every == 0 or st.phase == "executing":
+            chain = self._chain(st.q)
+            self._tool = chain[-1]
+            if self._states % self.draw_every == 0:
+                rec.log("robot/arm", rr.LineStrips3D([chain], radii=0.01, colors=[90, 90, 200]))
+                rec.log("robot/arm/joints", rr.Points3D(chain[:-1], radii=0.015))
+            if st.phase == "executing":
+                self._path.append(self._tool)
+                if len(self._path) % self.draw_every == 0:
+                    rec.log("robot/tool_path/current", rr.LineStrips3D([np.array(self._path)]))
+        self._states += 1
+
+    def on_rollout(self, r: Rollout) -> None:
+        rr, rec = self.rr, self.rec
+        self._times(r.stamp, r.index, None)
+        executed = r.x_task[~r.settling]
+        if executed.size:
+            path = np.array([self._robot_point(x) for x in executed])
+            rec.log(
+                "robot/tool_path/previous",
+                rr.LineStrips3D([path], colors=[200, 120, 0]),
+            )
+        rec.log(
+            "events",
+            rr.TextLog(
+                f"roll-out {r.index} {'completed' if r.completed else 'ended early'}: "
+                f"{r.n_executed} cycles, versions {sorted(set(r.version.tolist()))}",
+                level="INFO",
+            ),
+        )
+
+    def on_progress(self, p: Progress) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall", timestamp=p.stamp)
+        rec.set_time("rollout", sequence=p.rollout)
+        rec.log("learning/policy_cost", rr.Scalars(p.policy_cost / max(p.initial_cost, 1e-300)))
+        rec.log("learning/rollout_cost", rr.Scalars(p.rollout_cost / max(p.initial_cost, 1e-300)))
+        rec.log("learning/corrections", rr.Scalars(float(p.corrections)))
+        rec.log("learning/coach", rr.Scalars(1.0 if p.mode == "coach" else 0.0))
+        rec.log("learning/version", rr.Scalars(float(p.version)))
+
+    def on_advice(self, a: Advice) -> None:
+        rr, rec = self.rr, self.rec
+        st = self._last_state
+        t = None if st is None else st.rollout_time + (a.pressed_at - st.stamp)
+        self._times(a.pressed_at, st.rollout if st is not None else 0, t)
+        direction = self._robot_point(a.h.astype(float)) * ADVICE_ARROW
+        rec.log(
+            "robot/advice",
+            rr.Arrows3D(origins=[self._tool], vectors=[direction], colors=[220, 30, 30]),
+        )
+        rec.log("events", rr.TextLog(f"advice {a.h.tolist()} from {a.source}", level="DEBUG"))
+
+    def on_event(self, e: Event) -> None:
+        rr, rec = self.rr, self.rec
+        rec.set_time("wall", timestamp=e.stamp)
+        level = "ERROR" if e.kind == "fault" else "WARN" if e.kind != "transition" else "INFO"
+        rec.log("events", rr.TextLog(f"{e.kind}: {e.detail}", level=level))
+
+
+def open_recording(
+    *, save: Path | None, viewer: bool, connect: str | None, application: str = "coachd"
+) -> Any:
+    import rerun as rr
+
+    rec = rr.RecordingStream(application, recording_id=f"coachd-{int(time.time())}")
+    sinks: list[Any] = []
+    if save is not None:
+        save.parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(save)))
+    if viewer:  # a native viewer of our own, then stream to it (with the file, if any)
+        rr.spawn(port=VIEWER_PORT, connect=False, hide_welcome_screen=True)
+        connect = connect or f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"
+    if connect:
+        sinks.append(rr.GrpcSink(connect))
+    rec.set_sinks(*sinks, default_blueprint=blueprint())
+    return rec
