@@ -13,7 +13,8 @@ Rerun. Entities, and the timelines ``wall`` (sender's clock), ``rollout``
   ``loop/lateness_us``; ``events`` — transitions, faults, refusals;
 * ``learning/policy_cost`` (relative to the initial), ``learning/rollout_cost``,
   ``learning/corrections``, ``learning/coach`` (1 for a COACH roll-out, 0 PS),
-  ``learning/version`` — per roll-out, so the learning curve grows live.
+  ``learning/version``, ``learning/components/*`` (the cost terms of the
+  executed roll-out) — per roll-out, so the learning curve grows live.
 
 The default sink is an ``.rrd`` file (memory stays flat; a gRPC sink with no
 viewer grows without bound). State arrives at ~100 Hz; the arm is drawn from
@@ -46,13 +47,28 @@ def blueprint() -> Any:
         rrb.Horizontal(
             rrb.Spatial3DView(origin="robot", name="robot"),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="learning", name="learning curve"),
-                rrb.TimeSeriesView(origin="joints", name="joints"),
+                rrb.TimeSeriesView(
+                    origin="learning",
+                    contents=[
+                        "learning/policy_cost",
+                        "learning/rollout_cost",
+                        "learning/components/**",
+                    ],
+                    name="learning curve (cost / initial)",
+                ),
+                rrb.TimeSeriesView(
+                    origin="learning",
+                    contents=["learning/corrections", "learning/coach"],
+                    name="corrections, COACH (1) or PS (0) per roll-out",
+                ),
+                rrb.TimeSeriesView(origin="joints", name="joints (rad)"),
                 rrb.TimeSeriesView(origin="loop", name="loop lateness (µs)"),
                 rrb.TextLogView(origin="events", name="events"),
+                row_shares=[3, 2, 3, 2, 3],
             ),
             column_shares=[3, 2],
         ),
+        rrb.TimePanel(timeline="wall", state="collapsed"),
         collapse_panels=True,
     )
 
@@ -169,6 +185,9 @@ class RerunLogger:
             ),
         )
 
+        for event in r.events:  # the gate's clamps and faults during the roll-out
+            rec.log("events", rr.TextLog(f"safety: {event}", level="WARN"))
+
     def on_progress(self, p: Progress) -> None:
         rr, rec = self.rr, self.rec
         rec.set_time("wall", timestamp=p.stamp)
@@ -178,6 +197,8 @@ class RerunLogger:
         rec.log("learning/corrections", rr.Scalars(float(p.corrections)))
         rec.log("learning/coach", rr.Scalars(1.0 if p.mode == "coach" else 0.0))
         rec.log("learning/version", rr.Scalars(float(p.version)))
+        for name, value in p.components.items():  # e.g. via_point, acceleration, dtw_error
+            rec.log(f"learning/components/{name}", rr.Scalars(value / max(p.initial_cost, 1e-300)))
 
     def on_advice(self, a: Advice) -> None:
         rr, rec = self.rr, self.rec
