@@ -6,7 +6,7 @@ UV_VERSION := 0.13.14
 UV := $(PYTHON) -m uv
 RUN := $(UV) run --frozen --no-sync
 
-.PHONY: setup demo test lint
+.PHONY: setup demo test lint test-tools
 
 setup:
 	@$(UV) --version >/dev/null 2>&1 || $(PYTHON) -m pip install --quiet "uv==$(UV_VERSION)" \
@@ -20,5 +20,11 @@ lint: setup
 	$(RUN) ruff check coachd tests bench
 	$(RUN) ruff format --check coachd tests bench
 
-test: lint
+# the unit-file test needs systemd-analyze (Debian's systemd package); CI runs as root
+test-tools:
+	@command -v systemd-analyze >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] \
+	  && apt-get update -q >/dev/null && apt-get install -y -q systemd >/dev/null; } \
+	  || echo "note: install systemd (systemd-analyze) for tests/test_operations.py"
+
+test: lint test-tools
 	$(RUN) pytest

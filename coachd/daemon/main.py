@@ -26,6 +26,7 @@ from types import FrameType
 from coachd.bus.session import BusConfig, open_bus
 from coachd.daemon.bus_link import BusLink
 from coachd.daemon.core import DaemonCore, Phase
+from coachd.daemon.notify import SystemdNotifier, describe
 from coachd.daemon.profiles import sim_profile, with_loop
 from coachd.daemon.setup import build_core, bus_dims
 from coachd.errors import ParameterError
@@ -72,7 +73,10 @@ def run_daemon(
         stop["requested"] = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    notes = core.start()
+    notify = SystemdNotifier()
+    notes = core.start()  # the driver is connected when this returns
+    notify.ready(describe(core))
+    max_misses = core.config.max_consecutive_misses
     try:
         if mode != "serve":
             core.arm()
@@ -94,11 +98,14 @@ def run_daemon(
             core.cycle()
             if link is not None:
                 link.publish()
+            notify.after_cycle(core, healthy=core.stats.consecutive_misses < max_misses)
+        notify.stopping()
         _stop_to_standstill(core, link)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
         core.close()
+        notify.close()
         if session is not None:
             session.close()
     timing = core.timing()
