@@ -25,10 +25,26 @@ def _demo(args: argparse.Namespace) -> int:
         print(result.table)
         print(f"plot: {result.plot}\ndata: {result.data}")
         return 0
-    from coachd.launch.demo import DemoOptions, format_summary, run_system_demo
+    from coachd.launch.demo import format_summary
 
     letters = args.task == "letters"
-    summary = run_system_demo(
+    try:
+        summary = _system_demo(args, letters)
+    except KeyboardInterrupt:  # before anything was started
+        print("coachd demo: interrupted", file=sys.stderr)
+        return 130
+    print(format_summary(summary))
+    print(f"run folder: {args.out}")
+    if summary["fault"]:
+        print(f"the daemon faulted: {summary['fault']}", file=sys.stderr)
+        return 3
+    return 130 if summary["interrupted"] else 0
+
+
+def _system_demo(args: argparse.Namespace, letters: bool) -> dict:
+    from coachd.launch.demo import DemoOptions, run_system_demo
+
+    return run_system_demo(
         DemoOptions(
             Path(args.out),
             profile=f"sim-letters-{args.letter}" if letters else "sim",
@@ -38,12 +54,6 @@ def _demo(args: argparse.Namespace) -> int:
             endpoint=args.bus or "",
         )
     )
-    print(format_summary(summary))
-    print(f"run folder: {args.out}")
-    if summary["fault"]:
-        print(f"the daemon faulted: {summary['fault']}", file=sys.stderr)
-        return 3
-    return 130 if summary["interrupted"] else 0
 
 
 def _daemon(args: argparse.Namespace) -> int:

@@ -293,7 +293,12 @@ def test_ctrl_c_stops_the_demo_cleanly(tmp_path: Path) -> None:
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(10.0)
+    log = tmp_path / "logs" / "learner.log"
+    end = time.monotonic() + 60
+    while time.monotonic() < end and "roll-out 2 planned" not in (
+        log.read_text() if log.exists() else ""
+    ):
+        time.sleep(0.2)  # interrupt it mid-run, whatever the machine's speed
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 130, err[-2000:]
