@@ -245,12 +245,15 @@ class LearnerService:
         self.version += 1
         plan.versions[self.version] = plan.weights.copy()
         self._journal(plan, added=self.version)  # durable before the daemon can ack it
+        self._send_policy(plan, correction=True)
+
+    def _send_policy(self, plan: _Plan, *, correction: bool) -> None:
         self.bus.send(
             Policy(
                 version=self.version,
                 rollout=plan.index,
                 mode=plan.mode.value,
-                correction=True,
+                correction=correction,
                 weights=self.setup.to_robot_weights(plan.weights),
             )
         )
@@ -350,15 +353,7 @@ class LearnerService:
         self._save()
         self._unsent = self._unsent_fresh = False
         self._plan_sent_at = time.monotonic()
-        self.bus.send(
-            Policy(
-                version=self.version,
-                rollout=plan.index,
-                mode=plan.mode.value,
-                correction=False,
-                weights=self.setup.to_robot_weights(plan.weights),
-            )
-        )
+        self._send_policy(plan, correction=False)
 
     def _finish(self) -> None:
         rec, plan = self._finishing, self.plan
