@@ -93,6 +93,12 @@ def _record(args: argparse.Namespace) -> int:
     return record_main(args)
 
 
+def _systemd_install(args: argparse.Namespace) -> int:
+    from coachd.ops.systemd_install import main as install_main
+
+    return install_main(args)
+
+
 def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--bus",
@@ -229,6 +235,13 @@ def build_parser() -> argparse.ArgumentParser:
     record.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     _bus_args(record)
     record.set_defaults(func=_record)
+
+    sysd = sub.add_parser("systemd", help="install the systemd units (docs/operations.md)")
+    sysd_sub = sysd.add_subparsers(dest="systemd_command", required=True)
+    install = sysd_sub.add_parser("install", help="copy the units, pointing at this environment")
+    install.add_argument("--dest", default="/etc/systemd/system")
+    install.add_argument("--bin-dir", default=None, help="where coachd lives (default: this venv)")
+    install.set_defaults(func=_systemd_install)
 
     emulate = sub.add_parser("emulate", help="robot-side protocol emulators")
     emulators = emulate.add_subparsers(dest="emulator", required=True)

@@ -133,3 +133,22 @@ def test_no_ready_when_the_driver_cannot_connect(tmp_path: Path) -> None:
     sock.pump(0.3)
     assert out.returncode != 0
     assert sock.times("READY=1").size == 0
+
+
+def test_systemd_install_points_the_units_at_this_environment(tmp_path: Path) -> None:
+    dest = tmp_path / "units"
+    out = subprocess.run(
+        [sys.executable, "-m", "coachd.cli", "systemd", "install", "--dest", str(dest)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    names = sorted(p.name for p in dest.iterdir())
+    assert names == sorted(p.name for p in UNITS.glob("coachd*"))
+    daemon = (dest / "coachd-daemon@.service").read_text()
+    assert f"PATH={Path(sys.executable).parent}:" in daemon and "/opt/coachd/.venv" not in daemon
+    inst = tmp_path / "coachd-daemon@sim.service"
+    inst.write_text(daemon)
+    check = subprocess.run(["systemd-analyze", "verify", str(inst)], capture_output=True, text=True)
+    assert check.returncode == 0 and not (check.stdout + check.stderr).strip()

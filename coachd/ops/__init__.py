@@ -1,0 +1,1 @@
+"""Running coachd as services on a lab PC (systemd units, their installation)."""
