@@ -207,6 +207,10 @@ def test_malformed_messages_on_every_topic_are_rejected_and_nothing_moves(tmp_pa
     group, w, _ = _system(tmp_path, mode="serve")
     try:
         assert w.until(lambda: w.state.learner_alive, 20)
+        # our own route to the learner (gossip connects peers directly; until then a
+        # message of ours would not reach it): its liveliness token reaching us says so
+        learners = w.bus.presence("learner")
+        assert w.until(lambda: learners.poll() or learners.alive, 20)
         w.pump(0.5)
         q0 = w.state.q.copy()
         sender = w.bus.sender

@@ -49,6 +49,8 @@ class BusTeacher:
         self._executing = False
 
     def on_state(self, st: State) -> None:
+        if self.episodes == 0 and not self.client.learner_alive:
+            return  # no route to a learner yet (peers connect through gossip): wait for one
         if st.phase == "executing" and not self._executing:
             self.teacher.begin_episode(self.episodes)
             self.episodes += 1
