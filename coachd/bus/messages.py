@@ -23,6 +23,9 @@ EVENT_KINDS = (
     "info",
 )
 SOURCES = ("keyboard", "gamepad", "voice", "teacher", "other")
+# why a policy version was not used: a newer one came in the same cycle; not newer than the
+# last from its learner; a correction with no roll-out executing; the preview refused it
+REFUSALS = ("", "superseded", "stale", "not_executing", "unsafe")
 _BIG = 1e9
 
 
@@ -123,10 +126,12 @@ class PolicyAck(Message):
     FIELDS: ClassVar[tuple[Field, ...]] = (
         Field("version", "int", "the policy version answered", 0, _BIG),
         Field("accepted", "bool", "queued for execution"),
+        Field("refusal", "str", "kind of refusal; empty when accepted", choices=REFUSALS),
         Field("reason", "str", "why it was refused; empty when accepted", max_len=2048),
     )
     version: int
     accepted: bool
+    refusal: str = ""
     reason: str = ""
 
 

@@ -137,9 +137,12 @@ class Inbox(Generic[M]):
     def __init__(self, bus: Bus, key: str, cls: type[M], capacity: int = 64):
         self._decode = _Decoder(cls, bus.dims)
         self._sub = bus.session.declare_subscriber(key, zenoh.handlers.RingChannel(capacity))
+        self._out: list[M] = []
 
     def poll(self, limit: int = 64) -> list[M]:
-        out: list[M] = []
+        """What arrived since the last poll (the same list object, valid until the next poll)."""
+        out = self._out
+        out.clear()  # no new list per control cycle when nothing arrived
         for _ in range(limit):
             sample = self._sub.try_recv()
             if sample is None:
@@ -176,10 +179,6 @@ class Mailbox:
             q.put((dec, sample.payload.to_bytes()))
 
         self._subs.append(self.bus.session.declare_subscriber(key, on_sample))
-
-    @property
-    def pending(self) -> bool:
-        return not self._queue.empty()
 
     def get(self, timeout: float) -> Message | None:
         """The next valid message, or None after ``timeout`` s with nothing valid."""

@@ -137,33 +137,42 @@ class BusLink:
         for p in policies[:-1]:
             self._acks.append(
                 PolicyAck(
-                    version=p.version, accepted=False, reason=f"superseded by {newest.version}"
+                    version=p.version,
+                    accepted=False,
+                    refusal="superseded",
+                    reason=f"superseded by {newest.version}",
                 )
             )
         last = self._last_version.get(newest.sender, 0)
         if newest.version <= last:
-            self._refuse(newest, f"version {newest.version} is not newer than {last}")
+            self._refuse(newest, "stale", f"version {newest.version} is not newer than {last}")
             return
         running = self.core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING)
         if not newest.correction and running:
             self._deferred = newest  # a plan for the next roll-out: load it once this one ends
             return
         if newest.correction and self.core.phase is not Phase.EXECUTING:
-            self._refuse(newest, f"a correction needs an executing roll-out ({self.core.phase})")
+            self._refuse(
+                newest,
+                "not_executing",
+                f"a correction needs an executing roll-out ({self.core.phase})",
+            )
             return
         try:
             self.core.load_policy(newest.weights, newest.version)
         except CoachdError as exc:  # PreviewRejected, ParameterError
-            self._refuse(newest, str(exc))
+            self._refuse(newest, "unsafe", str(exc))
             return
         self._last_version[newest.sender] = newest.version
         if not newest.correction:
             self._plan_pending = True
         self._acks.append(PolicyAck(version=newest.version, accepted=True))
 
-    def _refuse(self, p: Policy, reason: str) -> None:
+    def _refuse(self, p: Policy, refusal: str, reason: str) -> None:
         log.warning("policy %d refused: %s", p.version, reason)
-        self._acks.append(PolicyAck(version=p.version, accepted=False, reason=reason))
+        self._acks.append(
+            PolicyAck(version=p.version, accepted=False, refusal=refusal, reason=reason)
+        )
         self._event("policy_rejected", f"policy {p.version}: {reason}")
 
     # -- after the cycle ------------------------------------------------------------

@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO
@@ -98,12 +97,3 @@ class ProcessGroup:
         for child in reversed(self.children):
             codes[child.name] = child.stop(timeout)
         return codes
-
-    def wait(self, name: str, timeout: float) -> int | None:
-        end = time.monotonic() + timeout
-        child = self.get(name)
-        while time.monotonic() < end:
-            if not child.running:
-                return int(child.process.returncode)
-            time.sleep(0.05)
-        return None

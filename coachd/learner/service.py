@@ -277,9 +277,9 @@ class LearnerService:
                 if plan.mode is RolloutMode.COACH:
                     self._accepted_carry = plan.versions[ack.version].copy()
             return
-        if plan is None or ack.version not in plan.versions or "superseded" in ack.reason:
+        if plan is None or ack.version not in plan.versions or ack.refusal == "superseded":
             return
-        if "not newer" in ack.reason:
+        if ack.refusal == "stale":
             return  # a re-send of something the daemon already has
         log.warning("policy %d refused by the daemon: %s", ack.version, ack.reason)
         if ack.version == min(plan.versions):  # the plan itself: plan the roll-out anew
@@ -291,7 +291,7 @@ class LearnerService:
                 self.carry = self._accepted_carry.copy()
             self.plan = None
             self._plan_next(replan=True)
-        elif "needs an executing roll-out" in ack.reason:
+        elif ack.refusal == "not_executing":
             del plan.versions[ack.version]  # it came after the end: it stays in [w_m]_T only
         else:  # an unsafe correction: fall back to the newest version the daemon accepted
             del plan.versions[ack.version]

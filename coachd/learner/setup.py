@@ -12,7 +12,6 @@ exact for weights too, because the ProMP basis is normalised.
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -121,7 +120,3 @@ def learning_setup(profile: str, settings: LearnerSettings | None = None) -> Lea
     ):
         raise ParameterError(f"profile {profile!r}: the task's primitive differs from the daemon's")
     return setup
-
-
-def teacher_config(setup: LearningSetup, seed: int) -> TeacherConfig:
-    return dataclasses.replace(setup.settings.teacher, seed=seed)
