@@ -20,26 +20,21 @@ import sys
 import time
 from pathlib import Path
 
+from coachd.launch.processes import standalone_daemon
+
 OUT = Path(__file__).resolve().parent / "results" / "fri"
 
 
 def run(period_ms: int, seconds: float) -> dict:
     daemon = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "daemon",
-            "--mode",
-            "repeat",
-            "--no-bus",
+        standalone_daemon(
             "--profile",
             "iiwa-fri",
             "--rate",
             str(1000 // period_ms),
             "--realtime-priority",
             "70",
-        ],
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

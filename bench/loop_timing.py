@@ -22,6 +22,8 @@ import sys
 import time
 from pathlib import Path
 
+from coachd.launch.processes import standalone_daemon
+
 OUT = Path(__file__).resolve().parent / "results" / "loop"
 
 CONDITIONS = [
@@ -47,21 +49,14 @@ def run_condition(profile: str, rate: int, load: bool, fifo: bool, seconds: floa
             for _ in range(os.cpu_count() or 1)
         ]
         time.sleep(0.5)
-    cmd = [
-        sys.executable,
-        "-m",
-        "coachd.cli",
-        "daemon",
-        "--mode",
-        "repeat",
-        "--no-bus",
+    cmd = standalone_daemon(
         "--profile",
         profile,
         "--rate",
         str(rate),
         "--duration",
         str(seconds),
-    ]
+    )
     if fifo:
         cmd += ["--realtime-priority", "80", "--lock-memory"]
     try:

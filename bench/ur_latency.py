@@ -19,6 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+from coachd.launch.processes import standalone_daemon
 from coachd.tools.ur_emulator import spawn
 
 OUT = Path(__file__).resolve().parent / "results" / "ur"
@@ -57,14 +58,7 @@ print(json.dumps({"to_target_us": to_target, "to_motion_us": to_motion, "probes"
 def loop_stats(seconds: float) -> dict:
     emu = spawn(HOST, seconds + 10)
     proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "daemon",
-            "--mode",
-            "repeat",
-            "--no-bus",
+        standalone_daemon(
             "--profile",
             "ur5-rtde",
             "--driver-param",
@@ -73,7 +67,7 @@ def loop_stats(seconds: float) -> dict:
             str(seconds),
             "--realtime-priority",
             "70",
-        ],
+        ),
         capture_output=True,
         text=True,
         timeout=seconds + 60,

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import pytest
 
+from coachd.launch.processes import standalone_daemon
 from coachd.tools.ur_emulator import spawn
 
 # Real processes over real sockets on a shared 2-core VM: a scheduling hiccup of
@@ -16,6 +17,11 @@ from coachd.tools.ur_emulator import spawn
 pytestmark = pytest.mark.flaky(reruns=3, reruns_delay=1)
 
 _next = [20]
+
+
+def rtde_daemon(host: str, *extra: str) -> list[str]:
+    """``coachd daemon`` alone (no bus, no learner) on the UR profile against ``host``."""
+    return standalone_daemon("--profile", "ur5-rtde", "--driver-param", f"host={host}", *extra)
 
 
 def loopback_host() -> str:
@@ -179,19 +185,7 @@ def test_the_rtde_watchdog_stops_the_robot_when_the_daemon_is_killed():
     host = loopback_host()
     emu = start(host, duration=6.0)
     daemon = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "daemon",
-            "--mode",
-            "repeat",
-            "--no-bus",
-            "--profile",
-            "ur5-rtde",
-            "--driver-param",
-            f"host={host}",
-        ],
+        rtde_daemon(host),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -244,21 +238,7 @@ def test_a_closed_socket_never_leaves_the_robot_moving():
     emu = spawn(host, 6, ("close@2.0",))
     time.sleep(1.0)
     daemon = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "coachd.cli",
-            "daemon",
-            "--mode",
-            "repeat",
-            "--no-bus",
-            "--profile",
-            "ur5-rtde",
-            "--driver-param",
-            f"host={host}",
-            "--duration",
-            "4",
-        ],
+        rtde_daemon(host, "--duration", "4"),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -37,6 +37,11 @@ def coachd_command(*args: str) -> list[str]:
     return [sys.executable, "-m", "coachd.cli", *args]
 
 
+def standalone_daemon(*args: str) -> list[str]:
+    """``coachd daemon`` with no bus and no learner: the current policy again and again."""
+    return coachd_command("daemon", "--mode", "repeat", "--no-bus", *args)
+
+
 @dataclass
 class Child:
     name: str
