@@ -8,6 +8,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from coachd import __version__
+from coachd.config.cli import add_config_parser, add_profile_args
 from coachd.errors import CoachdError
 
 
@@ -44,10 +45,17 @@ def _demo(args: argparse.Namespace) -> int:
 def _system_demo(args: argparse.Namespace, letters: bool) -> dict:
     from coachd.launch.demo import DemoOptions, run_system_demo
 
+    if args.profile or args.config:
+        profile = args.config or args.profile
+        overrides = tuple(args.overrides)
+    else:
+        profile = "sim-letters" if letters else "sim"
+        overrides = (f"task.letter={args.letter}", *args.overrides) if letters else ()
     return run_system_demo(
         DemoOptions(
             Path(args.out),
-            profile=f"sim-letters-{args.letter}" if letters else "sim",
+            profile=profile,
+            overrides=tuple(overrides),
             rollouts=args.rollouts or (8 if letters else 40),
             seed=args.seed,
             method=args.method,
@@ -143,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--method", choices=("hybrid", "ps", "coach"), default=None, help="default: the task's"
     )
     demo.add_argument("--out", default="runs/demo", help="run folder")
+    add_profile_args(demo)
     _bus_args(demo)
     demo.add_argument(
         "--in-process", action="store_true", help="the one-process learning curves instead"
@@ -152,7 +161,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.set_defaults(func=_demo)
 
     daemon = sub.add_parser("daemon", help="run the control daemon (MuJoCo sim profiles)")
-    daemon.add_argument("--profile", default="sim", help="sim, sim-iiwa, sim-ur5, iiwa-fri")
+    add_profile_args(daemon)
     daemon.add_argument("--rollouts", type=int, default=None, help="stop after N roll-outs")
     daemon.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     daemon.add_argument("--rate", type=float, default=None, help="loop rate in Hz")
@@ -179,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     daemon.set_defaults(func=_daemon)
 
     learner = sub.add_parser("learner", help="run the learner process (COACH / PS / hybrid)")
-    learner.add_argument("--profile", default="sim")
+    add_profile_args(learner)
     learner.add_argument(
         "--method",
         choices=("hybrid", "ps", "coach"),
@@ -201,17 +210,17 @@ def build_parser() -> argparse.ArgumentParser:
     advise = sub.add_parser("advise", help="advice clients: teacher, keyboard, gamepad, voice")
     clients = advise.add_subparsers(dest="client", required=True)
     teacher = clients.add_parser("teacher", help="the simulated teacher over the bus")
-    teacher.add_argument("--profile", default="sim")
+    add_profile_args(teacher)
     teacher.add_argument("--seed", type=int, default=0)
     teacher.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     _bus_args(teacher)
     teacher.set_defaults(func=_advise, module="teacher")
     keyboard = clients.add_parser("keyboard", help="two keys per axis, command keys, live status")
-    keyboard.add_argument("--profile", default="sim")
+    add_profile_args(keyboard)
     _bus_args(keyboard)
     keyboard.set_defaults(func=_advise, module="keyboard")
     gamepad = clients.add_parser("gamepad", help="any evdev gamepad: d-pad/sticks, buttons")
-    gamepad.add_argument("--profile", default="sim")
+    add_profile_args(gamepad)
     gamepad.add_argument(
         "--device", default=None, help="/dev/input/eventN (default: the first pad)"
     )
@@ -219,7 +228,7 @@ def build_parser() -> argparse.ArgumentParser:
     _bus_args(gamepad)
     gamepad.set_defaults(func=_advise, module="gamepad")
     voice = clients.add_parser("voice", help="spoken commands, offline (pocketsphinx)")
-    voice.add_argument("--profile", default="sim")
+    add_profile_args(voice)
     voice.add_argument("--file", default=None, help="a WAV file instead of the microphone")
     voice.add_argument(
         "--no-wake-word", action="store_true", help="no 'robot …' prefix (push-to-talk mics)"
@@ -228,13 +237,15 @@ def build_parser() -> argparse.ArgumentParser:
     voice.set_defaults(func=_advise, module="voice")
 
     record = sub.add_parser("record", help="log everything on the bus to Rerun")
-    record.add_argument("--profile", default="sim")
+    add_profile_args(record)
     record.add_argument("--save", default=None, help="write an .rrd file (default when no viewer)")
     record.add_argument("--viewer", action="store_true", help="spawn the native Rerun viewer")
     record.add_argument("--connect", default=None, metavar="URL", help="stream to a viewer")
     record.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     _bus_args(record)
     record.set_defaults(func=_record)
+
+    add_config_parser(sub)
 
     sysd = sub.add_parser("systemd", help="install the systemd units (docs/operations.md)")
     sysd_sub = sysd.add_subparsers(dest="systemd_command", required=True)

@@ -276,13 +276,13 @@ def test_full_session_against_the_emulator_loses_no_reply(period_ms, version, mu
 def run_daemon_over_fri(faults=(), active=1.6, period_ms=5):
     from dataclasses import replace
 
+    from coachd.config.build import daemon_setup
     from coachd.daemon.core import Phase
-    from coachd.daemon.profiles import sim_profile
     from tests.daemon_helpers import core_with_records
 
     port = free_udp_port()
     emu = start_emulator(port, period_ms=period_ms, active=active, faults=faults)
-    setup = sim_profile("iiwa-fri", rate=1000 / period_ms)
+    setup = daemon_setup("iiwa-fri", rate=1000 / period_ms)
     setup = replace(setup, driver_params={"bind": "127.0.0.1", "port": port, "version": "1.x"})
     core, records = core_with_records(setup)
     core.start()
@@ -316,8 +316,9 @@ def run_daemon_over_fri(faults=(), active=1.6, period_ms=5):
 
 @pytest.mark.slow
 def test_daemon_executes_a_primitive_over_fri_like_over_the_sim_driver():
+    from coachd.config.build import daemon_setup
     from coachd.daemon.core import Phase
-    from coachd.daemon.profiles import sim_profile, with_loop
+    from coachd.daemon.setup import with_loop
     from tests.daemon_helpers import core_with_records
 
     phase, core, records, rep = run_daemon_over_fri()
@@ -328,7 +329,7 @@ def test_daemon_executes_a_primitive_over_fri_like_over_the_sim_driver():
     assert np.abs(rec["q"] - rec["q_command"]).max() < 0.01
     assert rep["missed_replies"] == 0
     # the same primitive on the MuJoCo driver commands the same trajectory
-    sim = with_loop(sim_profile("sim-iiwa", rate=200.0), pace=False)
+    sim = with_loop(daemon_setup("sim-iiwa", rate=200.0), pace=False)
     sim_core, sim_records = core_with_records(sim)
     sim_core.start()
     sim_core.arm()

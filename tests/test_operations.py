@@ -61,10 +61,10 @@ class NotifySocket:
 def test_notifier_never_pings_an_unhealthy_loop(tmp_path: Path) -> None:
     sock = NotifySocket(tmp_path / "n.sock")
     n = SystemdNotifier({"NOTIFY_SOCKET": str(tmp_path / "n.sock"), "WATCHDOG_USEC": "1000"})
-    from coachd.daemon.profiles import sim_profile
+    from coachd.config.build import daemon_setup
     from coachd.daemon.setup import build_core
 
-    core = build_core(sim_profile("sim"))
+    core = build_core(daemon_setup("sim"))
     for _ in range(5):
         n.after_cycle(core, healthy=False)
         time.sleep(0.002)

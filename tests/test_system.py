@@ -284,7 +284,7 @@ def test_the_system_refines_a_letter_with_coach_over_the_bus(tmp_path: Path) -> 
     )
     assert proc.returncode == 0, proc.stderr[-2000:]
     s = json.loads((tmp_path / "summary.json").read_text())
-    assert s["profile"] == "sim-letters-a" and s["method"] == "coach"
+    assert s["profile"] == "sim-letters" and s["method"] == "coach"
     assert s["rollouts"] == 4 and s["fault"] is None
     assert all(m == "coach" for m in s["modes"]) and sum(s["corrections"]) > 10
     rel = s["relative_cost"]

@@ -110,14 +110,15 @@ def test_malformed_rtde_packages_do_not_crash_the_emulator():
 def run_daemon_over_rtde(faults=()):
     from dataclasses import replace
 
+    from coachd.config.build import daemon_setup
     from coachd.daemon.core import Phase
-    from coachd.daemon.profiles import sim_profile, with_loop
+    from coachd.daemon.setup import with_loop
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
     emu = spawn(host, 20, tuple(faults))
     try:
-        setup = replace(sim_profile("ur5-rtde"), driver_params={"host": host})
+        setup = replace(daemon_setup("ur5-rtde"), driver_params={"host": host})
         # these tests are about the driver's faults; a shared VM's scheduling hiccups
         # must not latch DEADLINE first (that latch has its own test)
         setup = with_loop(setup, max_consecutive_misses=50)
@@ -268,8 +269,8 @@ def test_delayed_packages_are_survived_or_faulted_never_ignored():
 def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
     from dataclasses import replace
 
+    from coachd.config.build import daemon_setup
     from coachd.daemon.core import Phase
-    from coachd.daemon.profiles import sim_profile
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
@@ -277,7 +278,7 @@ def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
     try:
         time.sleep(1.0)
         core, records = core_with_records(
-            replace(sim_profile("ur5-rtde"), driver_params={"host": host})
+            replace(daemon_setup("ur5-rtde"), driver_params={"host": host})
         )
         core.start()
         core.arm()

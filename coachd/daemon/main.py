@@ -20,15 +20,18 @@ import json
 import logging
 import signal
 import sys
-from dataclasses import asdict, replace
+from dataclasses import asdict
 from types import FrameType
+from typing import Any
 
 from coachd.bus.session import BusConfig, open_bus
+from coachd.config.build import bus_config, resolve, sim_setup
+from coachd.config.cli import profile_from_args
+from coachd.config.loader import LoadedProfile
 from coachd.daemon.bus_link import BusLink
 from coachd.daemon.core import DaemonCore, Phase
 from coachd.daemon.notify import SystemdNotifier, describe
-from coachd.daemon.profiles import sim_profile, with_loop
-from coachd.daemon.setup import build_core, bus_dims
+from coachd.daemon.setup import build_core, bus_dims, with_loop
 from coachd.errors import ParameterError
 
 MODES = ("serve", "auto", "repeat")
@@ -37,31 +40,38 @@ log = logging.getLogger("coachd.daemon")
 
 
 def run_daemon(
-    profile: str,
+    profile: str | LoadedProfile,
     *,
     rollouts: int | None = None,
     duration: float | None = None,
     rate: float | None = None,
     pace: bool = True,
     realtime_priority: int | None = None,
-    lock_memory: bool = False,
-    driver_params: dict[str, object] | None = None,
-    bus: BusConfig | None = None,
+    lock_memory: bool | None = None,
+    bus: BusConfig | bool | None = None,
     mode: str = "repeat",
 ) -> dict[str, object]:
+    """Run the daemon on a profile; ``bus=True`` uses the profile's bus settings."""
     if mode not in MODES:
         raise ParameterError(f"mode {mode!r}: use one of {MODES}")
-    setup = sim_profile(profile, rate=rate, pace=pace)
-    if driver_params:
-        setup = replace(setup, driver_params={**setup.driver_params, **driver_params})
-    setup = with_loop(setup, realtime_priority=realtime_priority, lock_memory=lock_memory)
+    loaded = resolve(profile, (f"loop.rate={rate!r}",) if rate else ())
+    setup = sim_setup(loaded, pace=pace)
+    loop = setup.loop
+    setup = with_loop(
+        setup,
+        realtime_priority=realtime_priority or loop.realtime_priority,
+        lock_memory=loop.lock_memory if lock_memory is None else lock_memory,
+    )
+    if bus is True:
+        bus = bus_config(loaded.profile)
     completed: list[bool] = []
     core = build_core(setup)
     link = None
     session = None
-    if bus is not None:
+    if isinstance(bus, BusConfig):
         session = open_bus(bus, "daemon", bus_dims(setup))  # before real-time scheduling
-        link = BusLink(session, core, auto=mode == "auto")
+        state_rate = loaded.profile.telemetry.state_rate
+        link = BusLink(session, core, state_rate=state_rate, auto=mode == "auto")
         core.on_cycle_start = link.poll
         forward = core.on_rollout
         core.on_rollout = lambda r: (completed.append(r.completed), forward(r))  # type: ignore[misc]
@@ -110,7 +120,8 @@ def run_daemon(
             session.close()
     timing = core.timing()
     return {
-        "profile": profile,
+        "profile": loaded.name,
+        "overrides": list(loaded.overrides),
         "mode": mode,
         "rate_hz": 1.0 / setup.loop.period,
         "rollouts": core.rollouts,
@@ -144,30 +155,22 @@ def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> None:
         cycle()
 
 
-def _param(text: str) -> tuple[str, object]:
-    key, sep, value = text.partition("=")
-    if not sep or not key:
-        raise ParameterError(f"--driver-param {text!r}: use KEY=VALUE")
-    for cast in (int, float):
-        try:
-            return key, cast(value)
-        except ValueError:
-            pass
-    return key, value
-
-
-def main(args: object) -> int:
+def main(args: Any) -> int:
+    extra = [
+        f"driver.{p}" for p in args.driver_param
+    ]  # --driver-param host=… = --set driver.host=…
+    if args.rate:
+        extra.append(f"loop.rate={args.rate!r}")
+    profile = profile_from_args(args, extra)
     result = run_daemon(
-        args.profile,  # type: ignore[attr-defined]
-        rollouts=args.rollouts,  # type: ignore[attr-defined]
-        duration=args.duration,  # type: ignore[attr-defined]
-        rate=args.rate,  # type: ignore[attr-defined]
-        pace=not args.fast,  # type: ignore[attr-defined]
-        realtime_priority=args.realtime_priority,  # type: ignore[attr-defined]
-        lock_memory=args.lock_memory,  # type: ignore[attr-defined]
-        driver_params=dict(_param(p) for p in args.driver_param),  # type: ignore[attr-defined]
-        bus=None if args.no_bus else BusConfig(endpoint=args.bus or ""),  # type: ignore[attr-defined]
-        mode=args.mode,  # type: ignore[attr-defined]
+        profile,
+        rollouts=args.rollouts,
+        duration=args.duration,
+        pace=not args.fast,
+        realtime_priority=args.realtime_priority,
+        lock_memory=True if args.lock_memory else None,
+        bus=None if args.no_bus else bus_config(profile.profile, args.bus),
+        mode=args.mode,
     )
     json.dump(result, sys.stdout, indent=1)
     sys.stdout.write("\n")

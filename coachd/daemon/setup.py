@@ -1,9 +1,9 @@
-"""Assemble a daemon core from plain settings (the YAML profiles build on this)."""
+"""Assemble a daemon core from plain settings (made from a profile by ``coachd.config.build``)."""
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -32,6 +32,8 @@ class MotionLimits:
     jerk: float | tuple[float, ...]
     workspace_min: tuple[float, float, float] = (-2.0, -2.0, -2.0)
     workspace_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
+    joint_lower: tuple[float, ...] | None = None  # narrower than the description's; None: its
+    joint_upper: tuple[float, ...] | None = None
 
     def per_joint(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tuple(
@@ -70,9 +72,10 @@ def build_core(
         )
     seed = ik_seed if ik_seed is not None else setup.initial_q
     executor = Executor(setup.primitive, kin, setup.space, ik_seed=seed)
-    limits = SafetyLimits.for_robot(
-        kin.lower, kin.upper, v, (setup.limits.workspace_min, setup.limits.workspace_max)
-    )
+    lim = setup.limits
+    lower = kin.lower if lim.joint_lower is None else np.asarray(lim.joint_lower)
+    upper = kin.upper if lim.joint_upper is None else np.asarray(lim.joint_upper)
+    limits = SafetyLimits.for_robot(lower, upper, v, (lim.workspace_min, lim.workspace_max))
     gate = SafetyGate(limits, setup.robot.kinematics(), setup.loop.period)
     motion = MotionFilter(setup.loop.period, v, a, j)
     return DaemonCore(driver, executor, motion, gate, setup.loop, on_rollout)
@@ -83,3 +86,7 @@ def bus_dims(setup: SimSetup) -> Dims:
     kin = setup.robot.kinematics()
     p = setup.primitive
     return Dims(kin.n_joints, kin.n_task, p.n_dims, p.n_basis, max_samples=4 * p.n_samples + 10_000)
+
+
+def with_loop(setup: SimSetup, **changes: object) -> SimSetup:
+    return replace(setup, loop=replace(setup.loop, **changes))

@@ -21,7 +21,10 @@ from typing import Any
 import numpy as np
 
 from coachd.bus.messages import Event, Progress
-from coachd.bus.session import BusConfig, open_bus
+from coachd.bus.session import open_bus
+from coachd.config.build import bus_config
+from coachd.config.cli import profile_argv
+from coachd.config.loader import load_profile
 from coachd.launch.processes import ProcessGroup, coachd_command, free_port
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
@@ -30,7 +33,8 @@ from coachd.learner.setup import learning_setup
 @dataclass(frozen=True)
 class DemoOptions:
     out: Path
-    profile: str = "sim"
+    profile: str = "sim"  # a shipped name or a profile file
+    overrides: tuple[str, ...] = ()  # --set KEY=VALUE
     rollouts: int = 40
     seed: int = 0
     method: str | None = None  # None: the task's default (hybrid; COACH for letters)
@@ -51,7 +55,9 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
     endpoint = opts.endpoint or f"tcp/127.0.0.1:{free_port()}"
     bus_args = ["--bus", endpoint]
     group = ProcessGroup(out / "logs")
-    setup = learning_setup(opts.profile)
+    loaded = load_profile(opts.profile, opts.overrides)
+    setup = learning_setup(loaded)
+    profile_args = profile_argv(loaded)
     opts = dataclasses.replace(opts, method=opts.method or setup.default_method)
     history: list[Progress] = []
     events: list[str] = []
@@ -61,9 +67,9 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
     try:
         group.start(
             "daemon",
-            coachd_command("daemon", "--profile", opts.profile, "--mode", "auto", *bus_args),
+            coachd_command("daemon", *profile_args, "--mode", "auto", *bus_args),
         )
-        with open_bus(BusConfig(endpoint=endpoint), "client", setup.dims) as bus:
+        with open_bus(bus_config(loaded.profile, endpoint), "client", setup.dims) as bus:
             daemons = bus.presence("daemon")
             box = bus.mailbox(Progress, Event)
             _await(lambda: daemons.poll() or daemons.alive, 30.0, group, "daemon")
@@ -72,8 +78,7 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
                     "recorder",
                     coachd_command(
                         "record",
-                        "--profile",
-                        opts.profile,
+                        *profile_args,
                         "--save",
                         str(out / "recording.rrd"),
                         *bus_args,
@@ -91,8 +96,7 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
                 "learner",
                 coachd_command(
                     "learner",
-                    "--profile",
-                    opts.profile,
+                    *profile_args,
                     "--method",
                     str(opts.method),
                     "--seed",
@@ -110,8 +114,7 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
                     coachd_command(
                         "advise",
                         "teacher",
-                        "--profile",
-                        opts.profile,
+                        *profile_args,
                         "--seed",
                         str(opts.seed),
                         *bus_args,
@@ -188,6 +191,7 @@ def _report(
     learner = _json_out(out / "logs" / "learner.out")
     summary = {
         "profile": opts.profile,
+        "overrides": list(opts.overrides),
         "method": opts.method,
         "seed": opts.seed,
         "rollouts": len(history),

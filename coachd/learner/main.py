@@ -12,6 +12,9 @@ from types import FrameType
 from typing import Any
 
 from coachd.bus.session import BusConfig, open_bus
+from coachd.config.build import bus_config
+from coachd.config.cli import profile_from_args
+from coachd.config.loader import LoadedProfile
 from coachd.daemon.realtime import enable_realtime
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import learning_setup
@@ -20,7 +23,7 @@ log = logging.getLogger("coachd.learner")
 
 
 def run_learner(
-    profile: str,
+    profile: str | LoadedProfile,
     *,
     method: str | None = None,
     seed: int = 0,
@@ -38,7 +41,8 @@ def run_learner(
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        with open_bus(bus or BusConfig(), "learner", setup.dims) as session:
+        assert setup.source is not None
+        with open_bus(bus or bus_config(setup.source.profile), "learner", setup.dims) as session:
             service = LearnerService(
                 setup, session, method=method, seed=seed, checkpoint=checkpoint
             )
@@ -52,7 +56,12 @@ def run_learner(
                 if rollouts is not None and service.rollouts >= rollouts:
                     break
                 service.step(0.02)
-            summary = {"profile": profile, "method": method, "seed": seed, **service.summary()}
+            summary = {
+                "profile": setup.profile,
+                "method": method,
+                "seed": seed,
+                **service.summary(),
+            }
             return {**summary, "realtime": notes}
     finally:
         for s, handler in old.items():
@@ -60,13 +69,14 @@ def run_learner(
 
 
 def main(args: Any) -> int:
+    profile = profile_from_args(args)
     result = run_learner(
-        args.profile,
+        profile,
         method=args.method,
         seed=args.seed,
         checkpoint=Path(args.checkpoint) if args.checkpoint else None,
         rollouts=args.rollouts,
-        bus=BusConfig(endpoint=args.bus or ""),
+        bus=bus_config(profile.profile, args.bus),
         realtime_priority=args.realtime_priority,
     )
     json.dump(result, sys.stdout, indent=1)

@@ -18,10 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from coachd.bus.schema import Dims
-from coachd.daemon.profiles import letter_setup, sim_profile
+from coachd.config.build import learner_settings, resolve, sim_setup, task_parts
+from coachd.config.loader import LoadedProfile
 from coachd.daemon.setup import bus_dims
 from coachd.errors import ParameterError
-from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig
+from coachd.learning.coach import CartesianUpdate, Coach
 from coachd.learning.experiment import LearnerSettings, viapoint_coach
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.tasks.base import Task
@@ -49,6 +50,7 @@ class LearningSetup:
     default_method: str = "hybrid"
     offset: FloatArray | None = None  # robot = offset + scale · task units (None: identity)
     scale: float = 1.0
+    source: LoadedProfile | None = None  # the profile it was built from (reloaded on SIGHUP)
 
     def coach(self) -> Coach:
         return self.make_coach()
@@ -61,36 +63,40 @@ class LearningSetup:
         return x if self.offset is None else (x - self.offset) / self.scale
 
 
-def learning_setup(profile: str, settings: LearnerSettings | None = None) -> LearningSetup:
-    daemon = sim_profile(profile)
+def learning_setup(
+    profile: str | LoadedProfile, settings: LearnerSettings | None = None
+) -> LearningSetup:
+    """What the learner learns on ``profile`` (its learner and teacher sections)."""
+    loaded = resolve(profile)
+    prof = loaded.profile
+    daemon = sim_setup(loaded, pace=False)
     dims = bus_dims(daemon)
-    if profile == "sim":
-        task = ViaPointTask(n_dofs=daemon.robot.kinematics().n_joints, dt=daemon.loop.period)
-        s = settings or LearnerSettings()
+    n_joints = daemon.robot.kinematics().n_joints
+    parts = task_parts(prof, n_joints)
+    s = settings or learner_settings(prof)
+    if parts is None:
+        raise ParameterError(
+            f"profile {loaded.name!r} has no learning task (task.kind none); "
+            "ones with a task: sim, sim-letters"
+        )
+    task = parts.task
+    if isinstance(task, ViaPointTask):
         setup = LearningSetup(
-            profile,
+            loaded.name,
             task,
-            task.initial_primitive(),
+            parts.policy,
             s,
             dims,
             daemon.space,
             lambda: viapoint_coach(task, task.initial_primitive(), s.coach),
             ViaPointTeacher,
+            default_method=prof.learner.method,
+            source=loaded,
         )
-    elif profile.startswith("sim-letters"):
-        char = profile.removeprefix("sim-letters").removeprefix("-") or "a"
-        letter, arm, policy = letter_setup(char)
-        # the letters' COACH constants and a participant like bench/letters.py's first
-        s = settings or LearnerSettings(
-            coach=CoachConfig(error_magnitude=0.05),
-            teacher=TeacherConfig(
-                feedback_probability=0.8,
-                delay_min=0.15,
-                delay_max=0.25,
-                dead_band=0.01,
-                wrong_sign_probability=0.02,
-            ),
-        )
+    else:
+        arm = parts.arm
+        policy = parts.policy
+        assert arm is not None
 
         def coach() -> Coach:
             return Coach(
@@ -98,25 +104,24 @@ def learning_setup(profile: str, settings: LearnerSettings | None = None) -> Lea
             )
 
         setup = LearningSetup(
-            profile,
-            letter,
+            loaded.name,
+            task,
             policy,
             s,
             dims,
             daemon.space,
             coach,
             TrajectoryTeacher,
-            default_method="coach",
+            default_method=prof.learner.method,
             offset=arm.centre[:2].copy(),
             scale=arm.scale,
-        )
-    else:
-        raise ParameterError(
-            f"profile {profile!r} has no learning task; with one: sim, sim-letters[-CHAR]"
+            source=loaded,
         )
     robot = setup.to_robot_weights(setup.primitive.weights)
     if setup.primitive.layout != daemon.primitive.layout or not np.allclose(
         robot, daemon.primitive.weights, atol=1e-9
     ):
-        raise ParameterError(f"profile {profile!r}: the task's primitive differs from the daemon's")
+        raise ParameterError(
+            f"profile {loaded.name!r}: the task's primitive differs from the daemon's"
+        )
     return setup

@@ -37,7 +37,7 @@ def planar_arm_urdf(
     *,
     name: str = "planar_arm",
     joint_limit: float = np.pi,
-    velocity_limit: float = 10.0,
+    velocity_limit: float = 20.0,  # the abstract arms: the via-point optimum needs ~10 rad/s
     effort_limit: float = 50.0,
 ) -> str:
     """A chain of revolute joints about z, each link along its own x axis.

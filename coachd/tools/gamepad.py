@@ -205,10 +205,10 @@ def main(args: Any) -> int:
 
 
 def _main(args: Any) -> int:
-    from coachd.daemon.profiles import profile_dims
+    from coachd.config.build import bus_config, profile_dims
+    from coachd.config.cli import profile_from_args
 
+    profile = profile_from_args(args)
     mapping = GamepadMapping.from_yaml(Path(args.mapping)) if args.mapping else GamepadMapping()
-    run_gamepad(
-        BusConfig(endpoint=args.bus or ""), profile_dims(args.profile), mapping, args.device
-    )
+    run_gamepad(bus_config(profile.profile, args.bus), profile_dims(profile), mapping, args.device)
     return 0

@@ -157,8 +157,9 @@ def main(args: Any) -> int:
 
 
 def _main(args: Any) -> int:
-    from coachd.daemon.profiles import profile_dims
+    from coachd.config.build import bus_config, profile_dims
+    from coachd.config.cli import profile_from_args
 
-    dims = profile_dims(args.profile)
-    run_keyboard(BusConfig(endpoint=args.bus or ""), dims)
+    profile = profile_from_args(args)
+    run_keyboard(bus_config(profile.profile, args.bus), profile_dims(profile))
     return 0

@@ -22,6 +22,9 @@ import numpy as np
 
 from coachd.bus.messages import Event, Progress, State
 from coachd.bus.session import BusConfig, open_bus
+from coachd.config.build import bus_config
+from coachd.config.cli import profile_from_args
+from coachd.config.loader import LoadedProfile
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig
@@ -65,7 +68,7 @@ class BusTeacher:
 
 
 def run_teacher(
-    profile: str,
+    profile: str | LoadedProfile,
     *,
     seed: int = 0,
     config: TeacherConfig | None = None,
@@ -76,7 +79,8 @@ def run_teacher(
     setup = learning_setup(profile)
     cfg = dataclasses.replace(config or setup.settings.teacher, seed=seed + 10_000)
     judge = setup.make_teacher(cfg)
-    with open_bus(bus or BusConfig(), "client", setup.dims) as session:
+    assert setup.source is not None
+    with open_bus(bus or bus_config(setup.source.profile), "client", setup.dims) as session:
         client = AdviceClient(session, "teacher", RateLimit(rate=50.0, burst=10))
         teacher = BusTeacher(client, judge, setup.task.reference, setup.to_task)
         box = session.mailbox(State, Progress, Event)
@@ -107,10 +111,11 @@ def main(args: Any) -> int:
 
 
 def _main(args: Any) -> int:
+    profile = profile_from_args(args)
     result = run_teacher(
-        args.profile,
+        profile,
         seed=args.seed,
-        bus=BusConfig(endpoint=args.bus or ""),
+        bus=bus_config(profile.profile, args.bus),
         duration=args.duration,
     )
     json.dump(result, sys.stdout)

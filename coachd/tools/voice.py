@@ -253,11 +253,13 @@ def main(args: Any) -> int:
 def _main(args: Any) -> int:
     import json
 
-    from coachd.daemon.profiles import profile_dims
+    from coachd.config.build import bus_config, profile_dims
+    from coachd.config.cli import profile_from_args
 
+    profile = profile_from_args(args)
     result = run_voice(
-        BusConfig(endpoint=args.bus or ""),
-        profile_dims(args.profile),
+        bus_config(profile.profile, args.bus),
+        profile_dims(profile),
         file=Path(args.file) if args.file else None,
         wake_word=None if args.no_wake_word else WAKE_WORD,
     )

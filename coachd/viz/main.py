@@ -11,6 +11,9 @@ from typing import Any
 
 from coachd.bus.messages import Advice, Event, Progress, Rollout, State
 from coachd.bus.session import BusConfig, open_bus
+from coachd.config.build import bus_config, daemon_setup
+from coachd.config.cli import profile_from_args
+from coachd.config.loader import LoadedProfile
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 
@@ -18,7 +21,7 @@ log = logging.getLogger("coachd.record")
 
 
 def run_recorder(
-    profile: str,
+    profile: str | LoadedProfile,
     *,
     save: Path | None,
     viewer: bool = False,
@@ -29,10 +32,13 @@ def run_recorder(
     from coachd.viz.recorder import RerunLogger, open_recording  # Rerun only in this process
 
     setup = learning_setup(profile)
-    kin = _kinematics(profile)
+    assert setup.source is not None
+    kin = daemon_setup(setup.source).robot.kinematics()
     rec = open_recording(save=save, viewer=viewer, connect=connect)
     counts = {"state": 0, "advice": 0, "rollout": 0, "progress": 0, "event": 0}
-    with open_bus(bus or BusConfig(), "recorder", setup.dims, announce=False) as session:
+    with open_bus(
+        bus or bus_config(setup.source.profile), "recorder", setup.dims, announce=False
+    ) as session:
         logger = RerunLogger(rec, setup, kin)
         box = session.mailbox(State, Advice, Rollout, Progress, Event)
         session.announce()  # only now: whoever waits for us may rely on the subscriptions
@@ -63,24 +69,22 @@ def run_recorder(
     return {"saved": None if save is None else str(save), "messages": counts}
 
 
-def _kinematics(profile: str) -> Any:
-    from coachd.daemon.profiles import sim_profile
-
-    return sim_profile(profile).robot.kinematics()
-
-
 def main(args: Any) -> int:
-    save = Path(args.save) if args.save else None
-    if save is None and not args.viewer and not args.connect:
+    profile = profile_from_args(args)
+    tel = profile.profile.telemetry
+    save = Path(args.save) if args.save else (Path(tel.save) if tel.save else None)
+    viewer = args.viewer or tel.viewer
+    connect = args.connect or tel.connect
+    if save is None and not viewer and not connect:
         save = Path("runs") / f"recording-{time.strftime('%Y%m%d-%H%M%S')}.rrd"
     with interrupt_on_signals():
         try:
             result = run_recorder(
-                args.profile,
+                profile,
                 save=save,
-                viewer=args.viewer,
-                connect=args.connect,
-                bus=BusConfig(endpoint=args.bus or ""),
+                viewer=viewer,
+                connect=connect,
+                bus=bus_config(profile.profile, args.bus),
                 duration=args.duration,
             )
         except ImportError as exc:  # no Rerun: say so; nothing else depends on us
