@@ -262,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
     from coachd.tools import ur_emulator
 
     ur_emulator.add_parser(emulators)
+    from coachd.tools import can_emulator
+
+    can_emulator.add_parser(emulators)
 
     bench = sub.add_parser("bench", help="run a benchmark of bench/ (e.g. viapoint --quick)")
     bench.add_argument("name", help="benchmark name: viapoint, letters, loop_timing")

@@ -16,6 +16,7 @@ from coachd.config.build import home_pose, robot_model, task_parts
 from coachd.config.errors import Problem
 from coachd.config.schema import CanMit, KukaFri, Letter, NoTask, Profile, UrRtde, ViaPoint
 from coachd.errors import CoachdError
+from coachd.robots.kinematics import Kinematics
 from coachd.robots.models import RobotModel
 
 UR_MAX_RATE = {"e-series": 500.0, "cb3": 125.0}
@@ -30,7 +31,7 @@ def check_consistency(profile: Profile, file: Path) -> list[Problem]:
     except (CoachdError, OSError, RuntimeError, ValueError) as exc:
         return [_p("robot.description", f"cannot build the robot from it: {exc}")]
     problems = list(_limits(profile, robot))
-    problems += _driver(profile, kin.n_joints)
+    problems += _driver(profile, kin)
     problems += _task(profile, robot)
     problems += _learning(profile)
     if problems:
@@ -60,10 +61,16 @@ def _limits(profile: Profile, robot: RobotModel) -> Iterator[Problem]:
         yield from _per_joint(getattr(lim, key), n, f"limits.{key}")
     v = np.broadcast_to(np.asarray(lim.velocity, float), (n,)) if _fits(lim.velocity, n) else None
     urdf_v = np.asarray(kin.model.velocityLimit, float)
-    if v is not None:
-        for i in np.flatnonzero((urdf_v > 0) & (v > urdf_v + 1e-9)):
-            where = f"limits.velocity[{i}]" if isinstance(lim.velocity, list) else "limits.velocity"
-            yield _p(where, f"{v[i]:g} rad/s exceeds joint {i}'s {urdf_v[i]:g} in {robot.name}")
+    over = np.flatnonzero((urdf_v > 0) & (v > urdf_v + 1e-9)) if v is not None else []
+    if v is not None and isinstance(lim.velocity, list):
+        for i in over:
+            yield _p(
+                f"limits.velocity[{i}]",
+                f"{v[i]:g} rad/s exceeds joint {i}'s {urdf_v[i]:g} in {robot.name}",
+            )
+    elif len(over):
+        allowed = ", ".join(f"{i}: {urdf_v[i]:g}" for i in over)
+        yield _p("limits.velocity", f"{lim.velocity:g} rad/s exceeds {robot.name}'s ({allowed})")
     if lim.position is not None:
         for side in ("lower", "upper"):
             yield from _per_joint(getattr(lim.position, side), n, f"limits.position.{side}")
@@ -88,7 +95,8 @@ def _fits(value: float | list[float], n: int) -> bool:
     return not isinstance(value, list) or len(value) == n
 
 
-def _driver(profile: Profile, n: int) -> Iterator[Problem]:
+def _driver(profile: Profile, kin: Kinematics) -> Iterator[Problem]:
+    n = kin.n_joints
     d, rate = profile.driver, profile.loop.rate
     if isinstance(d, KukaFri):
         period_ms = 1000.0 / rate
@@ -103,20 +111,23 @@ def _driver(profile: Profile, n: int) -> Iterator[Problem]:
         if n != 6:
             yield _p("driver.type", f"ur_rtde drives a 6-joint arm, the robot has {n} joints")
     elif isinstance(d, CanMit):
-        yield from _can(profile, d, n)
+        yield from _can(profile, d, n, kin)
     tel = profile.telemetry
     if tel.state_rate > rate:
         yield _p("telemetry.state_rate", f"{tel.state_rate:g} Hz is above the loop's {rate:g}")
 
 
-def _can(profile: Profile, d: CanMit, n: int) -> Iterator[Problem]:
+def _can(profile: Profile, d: CanMit, n: int, kin: Kinematics) -> Iterator[Problem]:
     rate = profile.loop.rate
     if len(d.motors) != n:
         yield _p("driver.motors", f"{len(d.motors)} motors for {n} joints")
     ids = [m.id for m in d.motors]
+    top = 15 if d.firmware == "damiao" else 255  # the reply names its motor in a nibble / a byte
     for i, m in enumerate(d.motors):
         if ids.index(m.id) != i:
             yield _p(f"driver.motors[{i}].id", f"id {m.id} is used twice")
+        if m.id > top:
+            yield _p(f"driver.motors[{i}].id", f"{d.firmware} replies carry ids up to {top}")
         if d.kp > m.kp_max:
             yield _p("driver.kp", f"{d.kp:g} is beyond motor {m.id}'s Kp range {m.kp_max:g}")
         if d.kd > m.kd_max:
@@ -128,7 +139,19 @@ def _can(profile: Profile, d: CanMit, n: int) -> Iterator[Problem]:
             f"{rate:g} Hz × {n} motors needs {load:.0%} of {d.bitrate} bit/s "
             f"(at most {CAN_MAX_LOAD:.0%})",
         )
+    pos = profile.limits.position
+    lower = np.asarray(pos.lower) if pos and len(pos.lower) == n else kin.lower
+    upper = np.asarray(pos.upper) if pos and len(pos.upper) == n else kin.upper
     v = profile.limits.velocity
+    if len(d.motors) == n:
+        for i, m in enumerate(d.motors):
+            ends = (np.array([lower[i], upper[i]]) - m.offset) * m.direction
+            if np.max(np.abs(ends)) > m.position:
+                yield _p(
+                    f"driver.motors[{i}].position",
+                    f"±{m.position:g} rad cannot encode joint {i}'s range "
+                    f"[{lower[i]:g}, {upper[i]:g}] (offset {m.offset:g})",
+                )
     if len(d.motors) == n and _fits(v, n):
         vel = np.broadcast_to(np.asarray(v, float), (n,))
         for i, m in enumerate(d.motors):

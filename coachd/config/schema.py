@@ -96,10 +96,19 @@ class CanMit(Section):
     interface: str = Field("socketcan", description="python-can interface (virtual in tests)")
     channel: str = "can0"
     bitrate: Annotated[int, Field(ge=10_000, le=1_000_000)] = 1_000_000
-    kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 80.0
-    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = 2.0
+    firmware: Literal["cubemars", "damiao"] = Field(
+        "cubemars", description="the reply layout (Damiao: error code and temperatures)"
+    )
+    kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        300.0, description="N·m/rad while commanding"
+    )
+    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(3.0, description="N·m·s/rad")
+    damping: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
+        1.0, description="N·m·s/rad while not commanding (Kp = 0): the arm brakes, holds nothing"
+    )
     reply_timeout: Positive = Field(0.002, description="s: a motor silent this long faults")
-    max_temperature: Positive = 80.0
+    max_temperature: Positive = Field(80.0, description="°C")
+    connect_timeout: Positive = Field(1.0, description="s for every motor to answer at start")
     motors: Annotated[list[CanMotor], Len(1)]
 
 

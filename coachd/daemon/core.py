@@ -270,7 +270,7 @@ class DaemonCore:
             self._advance(finished)
         else:
             idle = getattr(drv, "advance", None)
-            if idle is not None:  # a simulated plant keeps time while nobody commands it
+            if idle is not None:  # a simulated plant keeps time, CAN motors are polled
                 idle()
         if self._abort:  # a fault or a stop ended the roll-out during this cycle
             self._abort = False

@@ -14,6 +14,7 @@ DRIVERS: dict[str, str] = {
     "mujoco": "coachd.drivers.mujoco_sim:MujocoDriver",
     "kuka_fri": "coachd.drivers.kuka_fri.driver:FriDriver",
     "ur_rtde": "coachd.drivers.ur_rtde:URDriver",
+    "can_mit": "coachd.drivers.can_mit.driver:CanMitDriver",
 }
 
 

@@ -1,0 +1,25 @@
+# The paper's via-point experiment on a physical 2-link arm of quasi-direct-
+# drive motors (CubeMars AK80-6 here) in MIT mode over CAN, 1 Mbit/s. Test
+# it without hardware against `coachd emulate can --profile can-arm` on the
+# same interface, e.g. both with --set driver.interface=udp_multicast
+# --set driver.channel=239.74.163.2.
+extends: sim
+description: 2-link QDD arm (AK80-6 motors, MIT mode) over CAN, 500 Hz
+
+driver:
+  type: can_mit
+  interface: socketcan          # python-can interface
+  channel: can0
+  bitrate: 1000000
+  firmware: cubemars            # or damiao (error code and temperatures in replies)
+  kp: 300.0                     # N·m/rad while commanding
+  kd: 3.0                       # N·m·s/rad
+  damping: 1.0                  # while not commanding: brakes, holds nothing
+  reply_timeout: 0.002          # s: a silent motor faults
+  max_temperature: 80.0         # °C
+  motors:                       # one per joint, base first; ranges as flashed on the drive
+    - {id: 1, position: 12.5, velocity: 50.0, torque: 12.0, kp_max: 500.0, kd_max: 5.0}
+    - {id: 2, position: 12.5, velocity: 50.0, torque: 12.0, kp_max: 500.0, kd_max: 5.0}
+
+bus:
+  robot: can-arm
