@@ -421,3 +421,44 @@ def test_config_commands(tmp_path: Path) -> None:
         text=True,
     )
     assert daemon.returncode == 2 and "loop.rtae: unknown key" in daemon.stderr
+
+
+def test_a_lab_s_profile_folder_comes_first_and_may_extend_the_shipped_one(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("COACHD_PROFILE_PATH", str(tmp_path))
+    (tmp_path / "sim.yaml").write_text("extends: sim\nloop: {rate: 250}\n")
+    loaded = load_profile("sim")
+    assert loaded.name == "sim" and loaded.profile.loop.rate == 250
+    assert loaded.files[0] == tmp_path / "sim.yaml" and loaded.files[1].parent.name == "profiles"
+    with pytest.raises(ProfileError, match="unknown profile 'lab'; known: can-arm"):
+        load_profile("lab")
+
+
+def test_sighup_reload_takes_only_the_keys_a_process_may_change(
+    tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import os
+    import signal
+
+    from coachd.config.reload import ProfileReloader
+
+    file = _write(tmp_path, "extends: sim\n")
+    reloader = ProfileReloader(load_profile(file), ("learner.coach",), "learner").install()
+    try:
+        assert reloader.take() is None  # nothing asked
+        file.write_text("extends: sim\nlearner: {coach: {beta: 0.3}}\nloop: {rate: 250}\n")
+        os.kill(os.getpid(), signal.SIGHUP)
+        reload = reloader.take()
+        assert reload is not None
+        assert reload.applied == ("learner.coach.beta",) and reload.refused == ("loop.rate",)
+        assert reload.profile.profile.learner.coach.beta == 0.3
+        assert "loop.rate changed; applied only on a restart" in caplog.text
+        assert reloader.take() is None  # one signal, one reload
+        file.write_text("extends: sim\nlearner: {coach: {beta: 7}}\n")
+        os.kill(os.getpid(), signal.SIGHUP)
+        assert reloader.take() is None  # invalid: nothing changes, the problem is logged
+        assert "does not load, nothing changed" in caplog.text
+        assert "learner.coach.beta: should be less than or equal to 1" in caplog.text
+    finally:
+        reloader.uninstall()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import signal
@@ -15,11 +16,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from coachd.daemon.main import REST_SPEED
 from coachd.daemon.notify import SystemdNotifier
 
 UNITS = Path(__file__).resolve().parents[1] / "systemd"
 REPEAT = ("--mode", "repeat", "--no-bus")
 NO_ROBOT = ("--no-bus", "--driver-param", "host=127.0.0.97")
+DAEMON = (sys.executable, "-m", "coachd.cli", "daemon")
 
 
 def test_systemd_units_verify_cleanly(tmp_path: Path) -> None:
@@ -152,3 +155,153 @@ def test_systemd_install_points_the_units_at_this_environment(tmp_path: Path) ->
     inst.write_text(daemon)
     check = subprocess.run(["systemd-analyze", "verify", str(inst)], capture_output=True, text=True)
     assert check.returncode == 0 and not (check.stdout + check.stderr).strip()
+
+
+def _watch_states(endpoint: str, profile: str):
+    from coachd.bus.messages import State
+    from coachd.bus.session import open_bus
+    from coachd.config import load_profile
+    from coachd.config.build import bus_config, profile_dims
+
+    loaded = load_profile(profile)
+    bus = open_bus(bus_config(loaded.profile, endpoint), "client", profile_dims(loaded))
+    return bus, bus.mailbox(State)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_sigterm_during_a_rollout_comes_to_rest_within_the_limits_and_exits_0() -> None:
+    from coachd.config import load_profile
+    from coachd.launch.processes import free_port
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [*DAEMON, "--profile", "sim-ur5", "--mode", "repeat", "--bus", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    bus, box = _watch_states(endpoint, "sim-ur5")
+    try:
+        samples: list[tuple[float, np.ndarray]] = []
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:  # well into a roll-out: moving fast
+            st = box.get(0.5)
+            if st is not None and st.phase == "executing" and st.rollout_time > 0.5:
+                break
+        proc.send_signal(signal.SIGTERM)
+        while (st := box.get(1.0)) is not None:
+            samples.append((st.robot_time, st.q.copy()))
+        out, err = proc.communicate(timeout=30)
+    finally:
+        bus.close()
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    result = json.loads(out[out.index("{") :])
+    stop = result["stop"]
+    assert stop["from"] == "executing" and result["phase"] == "disarmed"
+    assert result["fault"] is None and result["completed"] == result["rollouts"] - 1
+    v_max = load_profile("sim-ur5").profile.limits.velocity
+    assert stop["peak_speed_of_limit"] <= 1.0 + 1e-6  # never faster than the limit
+    assert stop["final_speed"] < REST_SPEED and 0 < stop["seconds"] < 3.0  # at rest
+    t = np.array([s[0] for s in samples])
+    q = np.array([s[1] for s in samples])
+    speed = np.max(np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None], axis=1)  # 100 Hz states
+    assert speed.max() > 0.1 and speed.max() <= v_max * 1.05 and speed[-1] < 0.01, speed
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(120)
+def test_started_real_time_only_the_control_loop_runs_fifo(tmp_path: Path) -> None:
+    """What CPUSchedulingPolicy=fifo does: the whole process starts SCHED_FIFO."""
+    from coachd.launch.processes import free_port
+
+    chrt = shutil.which("chrt")
+    assert chrt, "chrt (util-linux) is needed"
+    sock = NotifySocket(tmp_path / "notify.sock")
+    env = {**os.environ, "NOTIFY_SOCKET": str(tmp_path / "notify.sock")}
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [chrt, "-f", "10", *DAEMON, "--profile", "sim", "--bus", endpoint],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not sock.times("READY=1").size and time.monotonic() < deadline:
+            sock.pump(0.2)
+        assert sock.times("READY=1").size, "no READY"
+        time.sleep(0.5)
+        policies = {}
+        for task in Path(f"/proc/{proc.pid}/task").iterdir():
+            stat = (task / "stat").read_text()
+            fields = stat[stat.rindex(")") + 2 :].split()
+            policies[task.name] = int(fields[38])  # field 41: the scheduling policy
+        proc.send_signal(signal.SIGTERM)
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-2000:]
+    fifo = [tid for tid, policy in policies.items() if policy == os.SCHED_FIFO]
+    assert len(policies) > 3 and fifo == [str(proc.pid)], policies  # Zenoh's threads are not
+    assert "SCHED_FIFO priority 10" in json.loads(out[out.index("{") :])["realtime"]
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(180)
+def test_sighup_reloads_the_learner_between_rollouts_and_never_touches_the_daemon(
+    tmp_path: Path,
+) -> None:
+    from coachd.bus.messages import Progress
+    from coachd.bus.session import open_bus
+    from coachd.config import load_profile
+    from coachd.config.build import bus_config, profile_dims
+    from coachd.launch.processes import ProcessGroup, coachd_command, free_port
+
+    lab = tmp_path / "lab.yaml"
+    lab.write_text("extends: sim\n")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    group = ProcessGroup(tmp_path / "logs")
+    config = ("--config", str(lab), "--bus", endpoint)
+    loaded = load_profile(lab)
+    bus = open_bus(bus_config(loaded.profile, endpoint), "client", profile_dims(loaded))
+    progress = bus.mailbox(Progress)
+    try:
+        daemon = group.start("daemon", coachd_command("daemon", *config, "--mode", "auto"))
+        learner = group.start(
+            "learner", coachd_command("learner", *config, "--checkpoint", str(tmp_path / "c.npz"))
+        )
+
+        def completed(n: int) -> None:
+            seen = 0
+            deadline = time.monotonic() + 60
+            while seen < n and time.monotonic() < deadline:
+                msg = progress.get(0.5)
+                seen += isinstance(msg, Progress) and msg.completed
+            assert seen >= n, learner.stderr.read_text()[-2000:]
+
+        completed(1)
+        lab.write_text("extends: sim\nlearner: {coach: {beta: 0.3}}\nloop: {rate: 250}\n")
+        for child in (learner, daemon):
+            child.process.send_signal(signal.SIGHUP)
+        completed(2)
+        lab.write_text("extends: sim\nloop: {rate: fast}\n")
+        learner.process.send_signal(signal.SIGHUP)
+        completed(1)
+        assert daemon.running and learner.running
+    finally:
+        bus.close()
+        codes = group.stop_all()
+    assert codes == {"learner": 0, "daemon": 0}
+    learner_log = (tmp_path / "logs" / "learner.log").read_text()
+    daemon_log = (tmp_path / "logs" / "daemon.log").read_text()
+    assert "learner: SIGHUP: loop.rate changed; applied only on a restart" in learner_log
+    assert "learner: SIGHUP: applying learner.coach.beta" in learner_log
+    assert "COACH constants from the reloaded profile: CoachConfig(" in learner_log
+    assert "beta=0.3" in learner_log
+    assert f"{lab}:2: loop.rate: should be a valid number" in learner_log
+    assert "SIGHUP: the daemon takes no profile changes while running" in daemon_log

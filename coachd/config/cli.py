@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from coachd.config.loader import DEFAULT_PROFILE, LoadedProfile, load_profile, shipped_profiles
+from coachd.config.loader import DEFAULT_PROFILE, LoadedProfile, known_profiles, load_profile
 
 
 def add_profile_args(p: argparse.ArgumentParser) -> None:
@@ -14,7 +14,7 @@ def add_profile_args(p: argparse.ArgumentParser) -> None:
         "--profile",
         default=None,
         metavar="NAME",
-        help=f"a shipped profile (default {DEFAULT_PROFILE}): {', '.join(shipped_profiles())}",
+        help=f"a profile by name (default {DEFAULT_PROFILE}): {', '.join(known_profiles())}",
     )
     group.add_argument("--config", default=None, metavar="PATH", help="a profile file")
     p.add_argument(
@@ -54,7 +54,7 @@ def add_config_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _ref(text: str) -> str | Path:
-    return text if text in shipped_profiles() else Path(text)
+    return text if text in known_profiles() else Path(text)
 
 
 def _check(args: argparse.Namespace) -> int:

@@ -10,6 +10,7 @@ All problems of all stages are collected and raised together as one
 from __future__ import annotations
 
 import difflib
+import os
 import types
 import typing
 from collections.abc import Sequence
@@ -25,13 +26,26 @@ from coachd.config.schema import Profile
 from coachd.config.yaml_source import KeyPath, Origins, ProfileLoader, format_path, read_file
 
 PROFILES_DIR = Path(__file__).resolve().parent / "profiles"
+LAB_PROFILES = "/etc/coachd/profiles"  # a lab's own, found by name before the shipped ones
 DEFAULT_PROFILE = "sim"
 TAGS = ("type", "kind")  # keys that choose a section's variant
 OVERRIDE = "--set"
 
 
+def profile_dirs() -> list[Path]:
+    """Where a profile name is looked up: ``$COACHD_PROFILE_PATH`` (or /etc/coachd/profiles),
+    then the shipped profiles."""
+    lab = os.environ.get("COACHD_PROFILE_PATH", LAB_PROFILES)
+    return [*(Path(d) for d in lab.split(os.pathsep) if d), PROFILES_DIR]
+
+
 def shipped_profiles() -> list[str]:
     return sorted(p.stem for p in PROFILES_DIR.glob("*.yaml"))
+
+
+def known_profiles() -> list[str]:
+    """Every profile name that resolves (the lab's and the shipped)."""
+    return sorted({p.stem for d in profile_dirs() for p in d.glob("*.yaml")})
 
 
 @dataclass(frozen=True)
@@ -75,22 +89,19 @@ _FlowListDumper.add_representer(
 )
 
 
-def profile_file(ref: str | Path, relative_to: Path | None = None) -> Path:
-    """A shipped profile's file by name, or ``ref`` as a path."""
+def profile_file(
+    ref: str | Path, relative_to: Path | None = None, skip: Path | None = None
+) -> Path:
+    """A profile's file by name (``skip``: not this one — a lab's ``sim`` may extend the
+    shipped ``sim``), or ``ref`` as a path."""
     text = str(ref)
     if isinstance(ref, str) and "/" not in text and not text.endswith((".yaml", ".yml")):
-        path = PROFILES_DIR / f"{text}.yaml"
-        if not path.is_file():
-            raise ProfileError(
-                [
-                    Problem(
-                        "--profile",
-                        "",
-                        f"unknown profile {text!r}; shipped: {', '.join(shipped_profiles())}",
-                    )
-                ]
-            )
-        return path
+        found = [d / f"{text}.yaml" for d in profile_dirs()]
+        found = [p.resolve() for p in found if p.is_file() and p.resolve() != skip]
+        if found:
+            return found[0]
+        known = ", ".join(known_profiles())
+        raise ProfileError([Problem("--profile", "", f"unknown profile {text!r}; known: {known}")])
     path = Path(text).expanduser()
     if relative_to is not None and not path.is_absolute():
         path = relative_to / path
@@ -114,7 +125,8 @@ def load_profile(ref: str | Path = DEFAULT_PROFILE, overrides: Sequence[str] = (
             problems += [_locate(p, origins) for p in check_consistency(profile, files[0])]
     if problems:
         raise ProfileError(problems)
-    name = path.stem if path.parent == PROFILES_DIR else str(path)
+    by_name = path.parent in {d.resolve() for d in profile_dirs()}
+    name = path.stem if by_name else str(path)
     return LoadedProfile(name, tuple(files), tuple(overrides), profile)
 
 
@@ -153,7 +165,7 @@ def _read_chain(path: Path) -> tuple[dict[str, Any], Origins, list[Path], list[P
             problems.append(Problem(str(path), "extends", "must be a profile name or path", line))
             break
         try:
-            path = profile_file(parent, relative_to=path.parent)
+            path = profile_file(parent, relative_to=path.parent, skip=path)
         except ProfileError as exc:
             line = origins.get(("extends",), (str(path), None))[1]
             problems += [Problem(str(chain[-1]), "extends", p.reason, line) for p in exc.problems]

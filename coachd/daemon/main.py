@@ -10,8 +10,10 @@ machine in one of three modes:
 * ``repeat`` — no learner: run the current policy roll-out after roll-out.
 
 On SIGINT/SIGTERM it stops to standstill, disarms and prints the timing
-summary as JSON. The Zenoh session is opened before the switch to
-real-time scheduling (its threads must not inherit SCHED_FIFO).
+summary and how the stop went as JSON; SIGHUP is logged and changes nothing
+(the daemon's parts of a profile apply on a restart). The Zenoh session is
+opened before the switch to real-time scheduling (its threads must not inherit
+SCHED_FIFO).
 """
 
 from __future__ import annotations
@@ -24,6 +26,8 @@ from dataclasses import asdict
 from types import FrameType
 from typing import Any
 
+import numpy as np
+
 from coachd.bus.session import BusConfig, open_bus
 from coachd.config.build import bus_config, resolve, sim_setup
 from coachd.config.cli import profile_from_args
@@ -31,10 +35,13 @@ from coachd.config.loader import LoadedProfile
 from coachd.daemon.bus_link import BusLink
 from coachd.daemon.core import DaemonCore, Phase
 from coachd.daemon.notify import SystemdNotifier, describe
+from coachd.daemon.realtime import take_inherited_realtime
 from coachd.daemon.setup import build_core, bus_dims, with_loop
 from coachd.errors import ParameterError
 
 MODES = ("serve", "auto", "repeat")
+REST_SPEED = 0.01  # rad/s: every joint slower than this counts as at rest
+REST_WAIT = 1.0  # s of holding after the ramp for the measured arm to come to rest
 
 log = logging.getLogger("coachd.daemon")
 
@@ -54,12 +61,13 @@ def run_daemon(
     """Run the daemon on a profile; ``bus=True`` uses the profile's bus settings."""
     if mode not in MODES:
         raise ParameterError(f"mode {mode!r}: use one of {MODES}")
+    inherited = take_inherited_realtime()  # before any thread exists
     loaded = resolve(profile, (f"loop.rate={rate!r}",) if rate else ())
     setup = sim_setup(loaded, pace=pace)
     loop = setup.loop
     setup = with_loop(
         setup,
-        realtime_priority=realtime_priority or loop.realtime_priority,
+        realtime_priority=realtime_priority or inherited or loop.realtime_priority,
         lock_memory=loop.lock_memory if lock_memory is None else lock_memory,
     )
     if bus is True:
@@ -77,12 +85,14 @@ def run_daemon(
         core.on_rollout = lambda r: (completed.append(r.completed), forward(r))  # type: ignore[misc]
     else:
         core.on_rollout = lambda r: completed.append(r.completed)
-    stop = {"requested": False}
+    stop = {"requested": False, "hangup": False}
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop["requested"] = True
+        stop["hangup" if signum == signal.SIGHUP else "requested"] = True
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    handled = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+    old = {s: signal.signal(s, on_signal) for s in handled}
+    stopping: dict[str, object] = {}
     notify = SystemdNotifier()
     notes = core.start()  # the driver is connected when this returns
     notify.ready(describe(core))
@@ -109,8 +119,15 @@ def run_daemon(
             if link is not None:
                 link.publish()
             notify.after_cycle(core, healthy=core.stats.consecutive_misses < max_misses)
+            if stop["hangup"]:  # SIGHUP's default would kill the daemon mid-motion
+                stop["hangup"] = False
+                log.warning(
+                    "SIGHUP: the daemon takes no profile changes while running (driver, loop, "
+                    "limits, primitive); restart it to apply them. The learner and the "
+                    "teacher reload on their own SIGHUP."
+                )
         notify.stopping()
-        _stop_to_standstill(core, link)
+        stopping = _stop_to_standstill(core, link)
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)
@@ -129,19 +146,27 @@ def run_daemon(
         "phase": core.phase.value,
         "fault": None if core.gate.latched is None else core.gate.latched.detail,
         "realtime": notes,
+        "stop": stopping,
         "timing": asdict(timing),
         "bus_io": None if link is None else link.io_summary(),
     }
 
 
-def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> None:
-    """A controlled stop: ramp down with Ruckig, then stop commanding."""
+def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> dict[str, object]:
+    """A controlled stop: ramp down with Ruckig, then stop commanding. Returns what it took."""
     core.on_cycle_start = None  # take nothing new from the bus while stopping
+    stopped_from = core.phase.value
     if core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING):
         core.stop()
+    v_max = core.gate.limits.v_max
+    peak = 0.0
+    cycles = 0
 
     def cycle() -> None:
+        nonlocal peak, cycles
         core.cycle()
+        cycles += 1
+        peak = max(peak, float(np.max(np.abs(core.state.qd) / v_max)))
         if link is not None:
             link.publish()
 
@@ -149,10 +174,21 @@ def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> None:
         if core.phase in (Phase.ARMED, Phase.FAULT, Phase.DISARMED) and core.settled:
             break
         cycle()
+    # the command is at rest; hold it until the arm is too (servo lag), at most REST_WAIT
+    for _ in range(round(REST_WAIT / core.config.period)):
+        if core.phase is not Phase.ARMED or np.max(np.abs(core.state.qd)) < REST_SPEED:
+            break
+        cycle()
     if core.phase is Phase.ARMED:
         core.disarm()
         cycle()
         cycle()
+    return {
+        "from": stopped_from,
+        "seconds": cycles * core.config.period,
+        "peak_speed_of_limit": peak,  # max over joints of |measured qd| / v_max while stopping
+        "final_speed": float(np.max(np.abs(core.state.qd))),  # rad/s at exit
+    }
 
 
 def main(args: Any) -> int:

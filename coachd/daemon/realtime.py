@@ -33,6 +33,20 @@ def enable_realtime(priority: int | None, lock_memory: bool) -> list[str]:
     return notes
 
 
+def take_inherited_realtime() -> int | None:
+    """If the process was started real-time (systemd's CPUSchedulingPolicy=fifo), drop every
+    thread to SCHED_OTHER and return the priority, for the loop thread to take back later:
+    no other thread (numpy's BLAS workers, later Zenoh's) may run real-time."""
+    if os.sched_getscheduler(0) not in (os.SCHED_FIFO, os.SCHED_RR):
+        return None
+    priority = os.sched_getparam(0).sched_priority
+    for tid in os.listdir("/proc/self/task"):  # threads started at import inherited it
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+    log.info("started with real-time priority %d: kept for the control loop only", priority)
+    return priority
+
+
 def restore_normal_scheduling() -> None:
     with contextlib.suppress(PermissionError, OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

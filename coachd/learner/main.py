@@ -12,9 +12,10 @@ from types import FrameType
 from typing import Any
 
 from coachd.bus.session import BusConfig, open_bus
-from coachd.config.build import bus_config
+from coachd.config.build import bus_config, learner_settings
 from coachd.config.cli import profile_from_args
 from coachd.config.loader import LoadedProfile
+from coachd.config.reload import ProfileReloader
 from coachd.daemon.realtime import enable_realtime
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import learning_setup
@@ -40,6 +41,9 @@ def run_learner(
         stop["requested"] = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    assert setup.source is not None
+    # SIGHUP: the COACH constants change between roll-outs; the rest needs a restart
+    reloader = ProfileReloader(setup.source, ("learner.coach",), "learner").install()
     try:
         assert setup.source is not None
         with open_bus(bus or bus_config(setup.source.profile), "learner", setup.dims) as session:
@@ -56,6 +60,9 @@ def run_learner(
                 if rollouts is not None and service.rollouts >= rollouts:
                     break
                 service.step(0.02)
+                reload = reloader.take()
+                if reload is not None and reload.applied:
+                    service.request_coach(learner_settings(reload.profile.profile).coach)
             summary = {
                 "profile": setup.profile,
                 "method": method,
@@ -64,6 +71,7 @@ def run_learner(
             }
             return {**summary, "realtime": notes}
     finally:
+        reloader.uninstall()
         for s, handler in old.items():
             signal.signal(s, handler)
 

@@ -41,6 +41,7 @@ from coachd.learner.checkpoint import (
     unpack_array,
 )
 from coachd.learner.setup import LearningSetup
+from coachd.learning.coach import CoachConfig
 from coachd.learning.experiment import make_updater
 from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode
 from coachd.learning.policy_search.base import Sample
@@ -97,6 +98,7 @@ class LearnerService:
         )
         self.coach = setup.coach() if method != "ps" else None
         self.grace = settings.coach.delay_max
+        self._pending_coach: CoachConfig | None = None  # a reload, applied between roll-outs
         self.version = 0
         self.plan: _Plan | None = None
         self.carry = p.weights.copy()  # method "coach": weights carried between roll-outs
@@ -315,7 +317,17 @@ class LearnerService:
 
     # -- roll-out bookkeeping -------------------------------------------------------------
 
+    def request_coach(self, config: CoachConfig) -> None:
+        """New COACH constants (a SIGHUP reload): taken before the next roll-out is planned."""
+        self._pending_coach = config
+
     def _plan_next(self, *, replan: bool = False) -> None:
+        if self._pending_coach is not None:
+            cfg, self._pending_coach = self._pending_coach, None
+            if self.coach is not None:
+                self.coach.reconfigure(cfg)
+            self.grace = cfg.delay_max
+            log.info("COACH constants from the reloaded profile: %s", cfg)
         index = self.learner.rollouts if self.method != "coach" else self.rollouts
         if self._consecutive_rejections >= MAX_REJECTIONS:
             # noise keeps leaving the limits: run the noise-free mean (previewed safe before)

@@ -200,6 +200,13 @@ class Coach:
             self.n_basis, self.n_out, self.dt, self.config.delay_min, self.config.delay_max
         )
 
+    def reconfigure(self, config: CoachConfig) -> None:
+        """New constants between roll-outs; what the human model learned so far is kept."""
+        nu = self.model.nu.copy()
+        self.config = config
+        self.__post_init__()
+        self.model.nu[:] = nu
+
     def record(self, t: float, g: FloatArray, output: FloatArray) -> None:
         """Call once per executed sample with its basis vector and policy output."""
         self.credit.record(t, g, output)

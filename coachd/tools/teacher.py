@@ -22,9 +22,10 @@ import numpy as np
 
 from coachd.bus.messages import Event, Progress, State
 from coachd.bus.session import BusConfig, open_bus
-from coachd.config.build import bus_config
+from coachd.config.build import bus_config, teacher_config
 from coachd.config.cli import profile_from_args
 from coachd.config.loader import LoadedProfile
+from coachd.config.reload import ProfileReloader
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig
@@ -50,11 +51,14 @@ class BusTeacher:
         self.episodes = 0
         self.presses = 0
         self._executing = False
+        self.pending_config: TeacherConfig | None = None  # a SIGHUP reload, for the next episode
 
     def on_state(self, st: State) -> None:
         if self.episodes == 0 and not self.client.learner_alive:
             return  # no route to a learner yet (peers connect through gossip): wait for one
         if st.phase == "executing" and not self._executing:
+            if self.pending_config is not None:  # the random stream goes on, as before
+                self.teacher.config, self.pending_config = self.pending_config, None
             self.teacher.begin_episode(self.episodes)
             self.episodes += 1
         self._executing = st.phase == "executing"
@@ -83,6 +87,8 @@ def run_teacher(
     with open_bus(bus or bus_config(setup.source.profile), "client", setup.dims) as session:
         client = AdviceClient(session, "teacher", RateLimit(rate=50.0, burst=10))
         teacher = BusTeacher(client, judge, setup.task.reference, setup.to_task)
+        assert setup.source is not None
+        reloader = ProfileReloader(setup.source, ("teacher",), "teacher").install()
         box = session.mailbox(State, Progress, Event)
         end = None if duration is None else time.monotonic() + duration
         show = sys.stderr.isatty()  # a status line for a person; none in the demo's logs
@@ -100,8 +106,14 @@ def run_teacher(
                     client.observe(msg)
                 if episodes is not None and teacher.episodes > episodes:
                     break
+                reload = reloader.take()
+                if reload is not None and reload.applied:
+                    fresh = teacher_config(reload.profile.profile)
+                    teacher.pending_config = dataclasses.replace(fresh, seed=cfg.seed)
         except KeyboardInterrupt:
             pass
+        finally:
+            reloader.uninstall()
         return {"episodes": teacher.episodes, "presses": teacher.presses, "sent": client.sent}
 
 
