@@ -7,7 +7,9 @@ daemon and ``coachd emulate can``) on ``udp_multicast``.
 from __future__ import annotations
 
 import json
+import os
 import random
+import shutil
 import subprocess
 import sys
 import time
@@ -92,7 +94,7 @@ def test_a_rollout_over_can_tracks_the_primitive_and_shutdown_disables() -> None
         _run_rollout(core)
         assert core.phase is Phase.ARMED and core.rollouts == 1, core.gate.latched
         assert emu.enabled.all() and emu.commands > 500
-        assert emu.cmd[:, 2] == pytest.approx(300.0, abs=0.2)  # the profile's Kp reached
+        assert emu.cmd[:, 2] == pytest.approx(100.0, abs=0.2)  # the profile's Kp reached
         rec = core.last_record
         assert rec is not None and rec.completed
         n = rec.n
@@ -157,8 +159,11 @@ def test_daemon_and_emulator_processes_over_udp_multicast() -> None:
     sets = ["--set", "driver.interface=udp_multicast", "--set", f"driver.channel={group}"]
     sets += ["--set", "driver.reply_timeout=0.01"]
     cli = [sys.executable, "-m", "coachd.cli"]
+    # real time as on a lab PC (we are root in CI; without the right it runs normally)
+    chrt = shutil.which("chrt")
+    rt = [chrt, "-f", "40"] if chrt and os.geteuid() == 0 else []
     emulator = subprocess.Popen(
-        [*cli, "emulate", "can", "--profile", "can-arm", *sets],
+        [*rt, *cli, "emulate", "can", "--profile", "can-arm", *sets],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -169,12 +174,12 @@ def test_daemon_and_emulator_processes_over_udp_multicast() -> None:
             [
                 *cli,
                 "daemon",
-                "--profile",
-                "can-arm",
+                "--profile=can-arm",
                 *sets,
                 "--no-bus",
                 "--mode=repeat",
                 "--rollouts=2",
+                "--realtime-priority=60",
             ],
             capture_output=True,
             text=True,

@@ -157,6 +157,7 @@ def motion_limits(profile: Profile) -> MotionLimits:
         tuple(lim.workspace.max),  # type: ignore[arg-type]
         joint_lower=tuple(pos.lower) if pos else None,
         joint_upper=tuple(pos.upper) if pos else None,
+        velocity_margin=lim.velocity_margin,
     )
 
 

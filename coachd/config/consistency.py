@@ -128,10 +128,14 @@ def _can(profile: Profile, d: CanMit, n: int, kin: Kinematics) -> Iterator[Probl
             yield _p(f"driver.motors[{i}].id", f"id {m.id} is used twice")
         if m.id > top:
             yield _p(f"driver.motors[{i}].id", f"{d.firmware} replies carry ids up to {top}")
-        if d.kp > m.kp_max:
-            yield _p("driver.kp", f"{d.kp:g} is beyond motor {m.id}'s Kp range {m.kp_max:g}")
-        if d.kd > m.kd_max:
-            yield _p("driver.kd", f"{d.kd:g} is beyond motor {m.id}'s Kd range {m.kd_max:g}")
+        kp, kd = (
+            (d.kp, "driver.kp") if m.kp is None else (m.kp, f"driver.motors[{i}].kp"),
+            ((d.kd, "driver.kd") if m.kd is None else (m.kd, f"driver.motors[{i}].kd")),
+        )
+        if kp[0] > m.kp_max:
+            yield _p(kp[1], f"{kp[0]:g} is beyond motor {m.id}'s Kp range {m.kp_max:g}")
+        if kd[0] > m.kd_max:
+            yield _p(kd[1], f"{kd[0]:g} is beyond motor {m.id}'s Kd range {m.kd_max:g}")
     load = 2 * n * CAN_FRAME_BITS * rate / d.bitrate  # a command and a reply per motor
     if load > CAN_MAX_LOAD:
         yield _p(

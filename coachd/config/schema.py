@@ -51,64 +51,101 @@ class Robot(Section):
 
 class Mujoco(Section):
     type: Literal["mujoco"]
-    kp: Positive = MujocoParams.kp
-    kv: Positive = MujocoParams.kv
-    armature: NonNegative = MujocoParams.armature
-    damping: NonNegative = MujocoParams.damping
-    substeps: Annotated[int, Field(ge=1, le=100)] = MujocoParams.substeps
-    gravity: bool = MujocoParams.gravity
+    kp: Positive = Field(
+        MujocoParams.kp,
+        description="N·m/rad: the simulated position servo (industrial arms track stiffly)",
+    )
+    kv: Positive = Field(
+        MujocoParams.kv, description="N·m·s/rad: its damping (tracking lag ≈ kv/kp)"
+    )
+    armature: NonNegative = Field(
+        MujocoParams.armature, description="kg·m² added per joint (keeps light links stable)"
+    )
+    damping: NonNegative = Field(
+        MujocoParams.damping, description="N·m·s/rad joint viscous damping"
+    )
+    substeps: Annotated[int, Field(ge=1, le=100)] = Field(
+        MujocoParams.substeps, description="physics steps per control period"
+    )
+    gravity: bool = Field(MujocoParams.gravity, description="simulate gravity")
 
 
 class KukaFri(Section):
     type: Literal["kuka_fri"]
-    bind: str = "0.0.0.0"
-    port: Port = 30200
-    version: Literal["1.x", "2.x"] = "1.x"
-    timeout_periods: Annotated[float, Field(ge=1, le=100)] = 5.0
-    connect_timeout: Positive = 10.0
+    bind: str = Field("0.0.0.0", description="address the robot's FRI packets arrive at")
+    port: Port = Field(30200, description="UDP port set in the robot's FRI configuration")
+    version: Literal["1.x", "2.x"] = Field(
+        "1.x", description="FRI protocol generation of the controller (Sunrise 1.x / 2.x)"
+    )
+    timeout_periods: Annotated[float, Field(ge=1, le=100)] = Field(
+        5.0, description="robot periods without a packet before a communication fault"
+    )
+    connect_timeout: Positive = Field(10.0, description="s to wait for the robot's first packet")
 
 
 class UrRtde(Section):
     type: Literal["ur_rtde"]
-    host: str = "127.0.0.1"
-    lookahead: Annotated[float, Field(ge=0.03, le=0.2)] = 0.1
-    gain: Annotated[float, Field(ge=100, le=2000)] = 300.0
-    watchdog_hz: Positive = 10.0
-    stale_timeout: Positive = 0.05
+    host: str = Field("127.0.0.1", description="the controller's address")
+    lookahead: Annotated[float, Field(ge=0.03, le=0.2)] = Field(
+        0.1, description="s: servoJ look-ahead time"
+    )
+    gain: Annotated[float, Field(ge=100, le=2000)] = Field(
+        300.0, description="servoJ proportional gain"
+    )
+    watchdog_hz: Positive = Field(
+        10.0, description="the robot stops if commands arrive slower than this"
+    )
+    stale_timeout: Positive = Field(
+        0.05, description="s without new RTDE data before a timeout fault"
+    )
     controller: Literal["e-series", "cb3"] = Field(
         "e-series", description="sets the highest RTDE rate: 500 Hz e-Series, 125 Hz CB3"
     )
 
 
 class CanMotor(Section):
-    id: Annotated[int, Field(ge=1, le=0x7FF)]
+    id: Annotated[int, Field(ge=1, le=0x7FF)] = Field(
+        description="the motor's CAN id (its command frames' arbitration id)"
+    )
     position: Positive = Field(12.5, description="±rad the drive's 16-bit position spans")
     velocity: Positive = Field(50.0, description="±rad/s of the 12-bit velocity")
     torque: Positive = Field(12.0, description="±N·m of the 12-bit torque")
-    kp_max: Positive = 500.0
-    kd_max: Positive = 5.0
-    direction: Literal[1, -1] = 1
+    kp_max: Positive = Field(500.0, description="the drive's Kp span (12 bit)")
+    kd_max: Positive = Field(5.0, description="the drive's Kd span (12 bit)")
+    direction: Literal[1, -1] = Field(1, description="-1: the motor turns against the joint")
     offset: Finite = Field(0.0, description="rad: joint angle when the motor reads 0")
+    kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None, description="this joint's Kp (default: the driver's)"
+    )
+    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] | None = Field(
+        None, description="this joint's Kd (a heavier joint needs more damping)"
+    )
 
 
 class CanMit(Section):
     type: Literal["can_mit"]
     interface: str = Field("socketcan", description="python-can interface (virtual in tests)")
-    channel: str = "can0"
-    bitrate: Annotated[int, Field(ge=10_000, le=1_000_000)] = 1_000_000
+    channel: str = Field("can0", description="python-can channel (can0, a multicast group, …)")
+    bitrate: Annotated[int, Field(ge=10_000, le=1_000_000)] = Field(
+        1_000_000, description="bit/s of the bus"
+    )
     firmware: Literal["cubemars", "damiao"] = Field(
         "cubemars", description="the reply layout (Damiao: error code and temperatures)"
     )
     kp: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
-        300.0, description="N·m/rad while commanding"
+        100.0, description="N·m/rad while commanding"
     )
-    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(3.0, description="N·m·s/rad")
+    kd: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(2.5, description="N·m·s/rad")
     damping: Annotated[float, Field(ge=0, allow_inf_nan=False)] = Field(
         1.0, description="N·m·s/rad while not commanding (Kp = 0): the arm brakes, holds nothing"
     )
     reply_timeout: Positive = Field(0.002, description="s: a motor silent this long faults")
     max_temperature: Positive = Field(80.0, description="°C")
     connect_timeout: Positive = Field(1.0, description="s for every motor to answer at start")
+    feedforward: Literal["inverse_dynamics", "none"] = Field(
+        "inverse_dynamics",
+        description="τ_ff: the description's RNEA torque for the planned motion, or none",
+    )
     motors: Annotated[list[CanMotor], Len(1)]
 
 
@@ -119,13 +156,25 @@ _LOOP = LoopConfig(period=1.0)
 
 class Loop(Section):
     rate: Annotated[float, Field(gt=0, le=10_000)] = Field(description="control rate, Hz")
-    spin: Annotated[float, Field(ge=0, le=0.005)] = _LOOP.spin
-    max_consecutive_misses: Annotated[int, Field(ge=1, le=1000)] = _LOOP.max_consecutive_misses
-    settle_time: Annotated[float, Field(ge=0, le=10)] = _LOOP.settle_time
-    start_tolerance: Annotated[float, Field(gt=0, le=0.5)] = _LOOP.start_tolerance
-    late_threshold: Annotated[float, Field(gt=0, le=0.01)] = _LOOP.late_threshold
-    realtime_priority: Annotated[int, Field(ge=1, le=99)] | None = None
-    lock_memory: bool = False
+    spin: Annotated[float, Field(ge=0, le=0.005)] = Field(
+        _LOOP.spin, description="s before a deadline the loop stops sleeping and spins"
+    )
+    max_consecutive_misses: Annotated[int, Field(ge=1, le=1000)] = Field(
+        _LOOP.max_consecutive_misses, description="missed deadlines in a row that fault the loop"
+    )
+    settle_time: Annotated[float, Field(ge=0, le=10)] = Field(
+        _LOOP.settle_time, description="s of holding the final target after a roll-out"
+    )
+    start_tolerance: Annotated[float, Field(gt=0, le=0.5)] = Field(
+        _LOOP.start_tolerance, description="rad: at the start pose when the move there has finished"
+    )
+    late_threshold: Annotated[float, Field(gt=0, le=0.01)] = Field(
+        _LOOP.late_threshold, description="s: a cycle later than this counts as late"
+    )
+    realtime_priority: Annotated[int, Field(ge=1, le=99)] | None = Field(
+        None, description="SCHED_FIFO priority of the loop thread (when permitted)"
+    )
+    lock_memory: bool = Field(False, description="mlockall (when permitted)")
 
 
 class Box(Section):
@@ -146,12 +195,19 @@ class Limits(Section):
         None, description="rad: narrower than the description's joint limits"
     )
     workspace: Box = Field(description="m: the tool frame stays inside this box")
+    velocity_margin: Annotated[float, Field(ge=1, le=3)] = Field(
+        1.2, description="the gate faults when a measured speed exceeds velocity × this"
+    )
 
 
 class Primitive(Section):
-    type: Literal["dmp", "promp"]
-    space: Literal["joint", "cartesian"]
-    n_basis: Annotated[int, Field(ge=2, le=500)]
+    type: Literal["dmp", "promp"] = Field(description="DMP or ProMP")
+    space: Literal["joint", "cartesian"] = Field(
+        description="joint angles, or the task frame through per-cycle IK"
+    )
+    n_basis: Annotated[int, Field(ge=2, le=500)] = Field(
+        description="basis functions per dimension"
+    )
     duration: Annotated[float, Field(gt=0, le=120)] = Field(description="s")
     initial: Literal["task", "reach"] = Field(
         description="task: the task's first policy; reach: min-jerk from home by goal_offset"
@@ -167,13 +223,15 @@ class NoTask(Section):
 
 class ViaPoint(Section):
     kind: Literal["viapoint"]
-    via_time: Positive = 0.3
-    via_weight: Positive = 1e8
+    via_time: Positive = Field(0.3, description="s: when the tip should pass the via-point")
+    via_weight: Positive = Field(1e8, description="weight of the via-point term of the cost")
 
 
 class Letter(Section):
     kind: Literal["letter"]
-    letter: Annotated[str, Len(1, 1)] = "a"
+    letter: Annotated[str, Len(1, 1)] = Field(
+        "a", description="the character drawn (Hershey cursive)"
+    )
 
 
 Task = Annotated[NoTask | ViaPoint | Letter, Field(discriminator="kind")]
@@ -188,32 +246,57 @@ class Coach(Section):
     error_magnitude: Positive | Annotated[list[Positive], Len(1)] = Field(
         description="e per task dimension, task units"
     )
-    beta: Probability = _COACH.beta
-    bias: Probability = _COACH.bias
-    delay_min: NonNegative = _COACH.delay_min
-    delay_max: Positive = _COACH.delay_max
-    max_alpha: Annotated[float, Field(ge=1e-6, le=10)] = _COACH.max_alpha
+    beta: Probability = Field(_COACH.beta, description="learning rate of the human feedback model")
+    bias: Probability = Field(_COACH.bias, description="α = |H| + bias")
+    delay_min: NonNegative = Field(
+        _COACH.delay_min, description="s: youngest sample a correction is credited to"
+    )
+    delay_max: Positive = Field(_COACH.delay_max, description="s: oldest one")
+    max_alpha: Annotated[float, Field(ge=1e-6, le=10)] = Field(
+        _COACH.max_alpha, description="upper bound of α"
+    )
 
 
 class Learner(Section):
-    method: Literal["hybrid", "ps", "coach"] = "hybrid"
-    updater: Literal["pi2", "pibb"] = _LEARNER.updater
-    exploration_std: Positive = _LEARNER.exploration_std
-    anneal_updates: Annotated[int, Field(ge=1)] = _LEARNER.anneal_updates
-    eliteness: Positive = _LEARNER.eliteness
-    rollouts_per_update: Annotated[int, Field(ge=2, le=1000)] = _HYBRID.rollouts_per_update
-    reuse: Annotated[int, Field(ge=0)] = _HYBRID.reuse
+    method: Literal["hybrid", "ps", "coach"] = Field(
+        "hybrid", description="hybrid: Algorithm 4; ps: PI² alone; coach: COACH alone"
+    )
+    updater: Literal["pi2", "pibb"] = Field(
+        _LEARNER.updater, description="Policy Search update rule"
+    )
+    exploration_std: Positive = Field(
+        _LEARNER.exploration_std,
+        description="exploration noise, primitive output units × weight scale",
+    )
+    anneal_updates: Annotated[int, Field(ge=1)] = Field(
+        _LEARNER.anneal_updates, description="updates over which exploration decays"
+    )
+    eliteness: Positive = Field(_LEARNER.eliteness, description="PI² temperature (h)")
+    rollouts_per_update: Annotated[int, Field(ge=2, le=1000)] = Field(
+        _HYBRID.rollouts_per_update, description="K: roll-outs per PS update, reused ones included"
+    )
+    reuse: Annotated[int, Field(ge=0)] = Field(
+        _HYBRID.reuse, description="best roll-outs carried into the next update"
+    )
     coach: Coach
 
 
 class Teacher(Section):
-    feedback_probability: Probability = _TEACHER.feedback_probability
-    probability_decay: NonNegative = _TEACHER.probability_decay
-    delay_min: NonNegative = _TEACHER.delay_min
-    delay_max: NonNegative = _TEACHER.delay_max
-    dead_band: NonNegative = _TEACHER.dead_band
-    wrong_sign_probability: Probability = _TEACHER.wrong_sign_probability
-    judge_interval: Positive = _TEACHER.judge_interval
+    feedback_probability: Probability = Field(
+        _TEACHER.feedback_probability, description="p₀: chance of correcting a seen error"
+    )
+    probability_decay: NonNegative = Field(_TEACHER.probability_decay, description="λ per episode")
+    delay_min: NonNegative = Field(_TEACHER.delay_min, description="s: reaction delay, shortest")
+    delay_max: NonNegative = Field(_TEACHER.delay_max, description="s: longest")
+    dead_band: NonNegative = Field(
+        _TEACHER.dead_band, description="task units: errors below are not corrected"
+    )
+    wrong_sign_probability: Probability = Field(
+        _TEACHER.wrong_sign_probability, description="per axis: a press in the wrong direction"
+    )
+    judge_interval: Positive = Field(
+        _TEACHER.judge_interval, description="s between looks (a key press takes ~50 ms)"
+    )
 
 
 _BUS = BusConfig()
@@ -226,10 +309,15 @@ class Bus(Section):
     endpoint: str = Field(
         _BUS.endpoint, description="the daemon's listener; empty: $COACHD_BUS or the default"
     )
-    mode: Literal["peer", "client"] = "peer"
+    mode: Literal["peer", "client"] = Field("peer", description="peer, or client of a Zenoh router")
     connect: list[str] = Field(default_factory=list, description="a router, a remote daemon")
-    listen_any: bool = _BUS.listen_any
-    lease_ms: Annotated[int, Field(ge=100, le=60_000)] = _BUS.lease_ms
+    listen_any: bool = Field(
+        _BUS.listen_any,
+        description="listen on every interface (a lab network: use TLS and access control)",
+    )
+    lease_ms: Annotated[int, Field(ge=100, le=60_000)] = Field(
+        _BUS.lease_ms, description="a frozen peer's liveliness expires after about this"
+    )
 
 
 class Telemetry(Section):
@@ -237,7 +325,7 @@ class Telemetry(Section):
         100.0, description="Hz of the daemon's state messages (a divisor of the loop rate)"
     )
     save: str | None = Field(None, description="coachd record: .rrd file (default: none)")
-    viewer: bool = False
+    viewer: bool = Field(False, description="coachd record: spawn the native Rerun viewer")
     connect: str | None = Field(None, description="coachd record: a running viewer's URL")
 
 

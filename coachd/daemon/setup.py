@@ -34,6 +34,7 @@ class MotionLimits:
     workspace_max: tuple[float, float, float] = (2.0, 2.0, 2.0)
     joint_lower: tuple[float, ...] | None = None  # narrower than the description's; None: its
     joint_upper: tuple[float, ...] | None = None
+    velocity_margin: float = 1.2  # measured speed may exceed the planned limit by this factor
 
     def per_joint(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return tuple(
@@ -75,9 +76,14 @@ def build_core(
     lim = setup.limits
     lower = kin.lower if lim.joint_lower is None else np.asarray(lim.joint_lower)
     upper = kin.upper if lim.joint_upper is None else np.asarray(lim.joint_upper)
-    limits = SafetyLimits.for_robot(lower, upper, v, (lim.workspace_min, lim.workspace_max))
+    limits = SafetyLimits.for_robot(
+        lower, upper, v, (lim.workspace_min, lim.workspace_max), velocity_margin=lim.velocity_margin
+    )
     gate = SafetyGate(limits, setup.robot.kinematics(), setup.loop.period)
     motion = MotionFilter(setup.loop.period, v, a, j)
+    follow = getattr(driver, "follow_motion", None)
+    if follow is not None:  # a torque-level drive: feed-forward from the planned motion
+        follow(motion.velocity, motion.acceleration, kin.model)
     return DaemonCore(driver, executor, motion, gate, setup.loop, on_rollout)
 
 

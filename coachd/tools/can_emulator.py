@@ -1,8 +1,10 @@
 """MIT-mode motors on a CAN bus: the other end of the ``can_mit`` driver.
 
-Each motor is a rigid load on a torque-limited drive: it applies
+Each motor is a torque-limited drive: it applies
 ``τ = Kp(p_des − p) + Kd(v_des − v) + τ_ff`` (clamped to ±torque) while
-enabled, integrates ``J·a = τ − b·v`` in real time, and answers every frame
+enabled. The arm they move is the profile's robot description — its
+rigid-body dynamics through pinocchio's ABA, plus rotor inertia, viscous and
+Coulomb friction — integrated in real time. Each motor answers every frame
 addressed to it — command, enable, disable, clear error — with its state, as
 the drives do. It runs on any python-can interface: ``virtual`` inside one
 process (tests), ``udp_multicast`` across processes, ``socketcan`` on a vcan
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 
 import can
 import numpy as np
+import pinocchio as pin
 
 from coachd.drivers.can_mit.driver import Motor
 from coachd.drivers.can_mit.frames import (
@@ -33,7 +36,7 @@ from coachd.drivers.can_mit.frames import (
     unpack_command,
 )
 
-STEP = 2e-4  # s: integration step of the motor dynamics
+STEP = 5e-4  # s: integration step of the arm (semi-implicit Euler; ω·STEP ≈ 0.03)
 FAULT_KINDS = ("silent", "error", "hot")
 
 
@@ -68,7 +71,8 @@ class MotorEmulator:
     interface: str = "virtual"
     channel: str = "coachd"
     damiao: bool = False
-    inertia: float = 0.01  # kg·m² at the joint
+    model: pin.Model | None = None  # the arm's dynamics; None: a lone inertia per joint
+    inertia: float = 0.005  # kg·m²: the rotor reflected through the gearbox (model's armature)
     friction: float = 0.02  # viscous, N·m·s/rad
     stiction: float = 0.05  # Coulomb, N·m: a geared QDD motor does not creep on a 0.01 rad/s bias
     initial: list[float] | None = None  # joint angles at power-on
@@ -93,6 +97,12 @@ class MotorEmulator:
         self._thread: threading.Thread | None = None
         self._t0 = 0.0
         self._t = 0.0
+        self._q = np.zeros(n)
+        self._data: pin.Data | None = None
+        if self.model is not None:
+            self.model = self.model.copy()
+            self.model.armature[:] = self.inertia
+            self._data = self.model.createData()
 
     # -- life ---------------------------------------------------------------------
 
@@ -180,20 +190,32 @@ class MotorEmulator:
     # -- the motors -----------------------------------------------------------------
 
     def _integrate(self, until: float) -> None:
-        steps = min(int((until - self._t) / STEP), 2000)  # at most 0.4 s after a stall
+        steps = int((until - self._t) / STEP)
         if steps <= 0:
             return
+        if steps > 2000:  # a stall of the emulator itself: skip ahead, do not replay it
+            self._t = until - 2000 * STEP
+            steps = 2000
         limit = np.array([m.ranges.torque for m in self.motors])
+        sign = np.array([m.direction for m in self.motors], float)
+        offset = np.array([m.offset for m in self.motors])
         p_des, v_des, kp, kd, tff = self.cmd.T
         for _ in range(steps):
             tau = kp * (p_des - self.p) + kd * (v_des - self.v) + tff
             tau = np.where(self.enabled, np.clip(tau, -limit, limit), 0.0)
             stuck = (np.abs(self.v) < 1e-3) & (np.abs(tau) <= self.stiction)
             drag = self.friction * self.v + self.stiction * np.sign(self.v)
-            self.v = np.where(stuck, 0.0, self.v + STEP * (tau - drag) / self.inertia)
+            if self.model is None:
+                acc = (tau - drag) / self.inertia
+            else:  # joint side: q = direction·p + offset
+                self._q[:] = sign * self.p + offset
+                acc = sign * pin.aba(
+                    self.model, self._data, self._q, sign * self.v, sign * (tau - drag)
+                )
+            self.v = np.where(stuck, 0.0, self.v + STEP * acc)
             self.p += STEP * self.v
             self.tau = tau
-        self._t = until
+        self._t += steps * STEP  # keep the remainder: simulated time must not drift
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -203,7 +225,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     add_profile_args(p)
     p.add_argument("--interface", default=None, help="python-can interface (default: profile's)")
     p.add_argument("--channel", default=None, help="python-can channel (default: profile's)")
-    p.add_argument("--inertia", type=float, default=0.01, help="kg·m² per joint")
+    p.add_argument("--inertia", type=float, default=0.005, help="rotor kg·m² per joint")
     p.add_argument("--friction", type=float, default=0.02, help="N·m·s/rad")
     p.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument(
@@ -228,7 +250,8 @@ def from_profile(profile: object, **changes: object) -> MotorEmulator:
     robot = robot_model(p, profile.path)
     home = home_pose(p, robot, task_parts(p, robot.n_joints))
     kwargs: dict[str, object] = {
-        "motors": [Motor.from_params(m.model_dump()) for m in d.motors],
+        "motors": [Motor.from_params(m.model_dump(), d.kp, d.kd) for m in d.motors],
+        "model": robot.kinematics().model,
         "interface": d.interface,
         "channel": d.channel,
         "damiao": d.firmware == "damiao",

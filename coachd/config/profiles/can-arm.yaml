@@ -12,14 +12,21 @@ driver:
   channel: can0
   bitrate: 1000000
   firmware: cubemars            # or damiao (error code and temperatures in replies)
-  kp: 300.0                     # N·m/rad while commanding
-  kd: 3.0                       # N·m·s/rad
+  kp: 100.0                     # N·m/rad while commanding (per motor: motors[].kp)
+  kd: 2.5                       # N·m·s/rad
   damping: 1.0                  # while not commanding: brakes, holds nothing
   reply_timeout: 0.002          # s: a silent motor faults
   max_temperature: 80.0         # °C
   motors:                       # one per joint, base first; ranges as flashed on the drive
     - {id: 1, position: 12.5, velocity: 50.0, torque: 12.0, kp_max: 500.0, kd_max: 5.0}
     - {id: 2, position: 12.5, velocity: 50.0, torque: 12.0, kp_max: 500.0, kd_max: 5.0}
+
+limits:
+  # a torque-controlled arm overshoots a move planned at the velocity limit more than a
+  # stiff industrial servo (measured here: up to ~20 % on the return moves): plan below
+  # the sim's 20 rad/s and give the gate's measured-speed check more room
+  velocity: 15.0                # rad/s (the drive: ±50; the via-point optimum: ~10)
+  velocity_margin: 1.3          # the gate faults above 19.5 rad/s measured
 
 bus:
   robot: can-arm

@@ -8,8 +8,9 @@ motor answers with its state, which the next ``read`` drains. Lifecycle:
 * INACTIVE polls with a damping-only command (Kp = 0, Kd = ``damping``,
   no torque): the motors report their state and brake, but hold nothing —
   a QDD arm settles slowly under gravity instead of falling;
-* ACTIVE sends the joint-position command with the profile's Kp/Kd and the
-  command's finite-difference velocity as feed-forward;
+* ACTIVE sends the joint-position command with the profile's Kp/Kd, the
+  planned velocity as v_des and, by default, the torque the description's
+  rigid-body dynamics need for the planned motion (pinocchio's RNEA) as τ_ff;
 * ``shutdown`` disables the motors (they go limp) and closes the bus.
 
 Faults (typed, never swallowed): a motor silent for longer than
@@ -26,6 +27,7 @@ from typing import Any
 
 import can
 import numpy as np
+import pinocchio as pin
 
 from coachd.drivers.base import (
     Clocking,
@@ -57,9 +59,11 @@ class Motor:
     ranges: MotorRanges
     direction: int = 1
     offset: float = 0.0  # joint angle when the motor reads 0
+    kp: float = 100.0  # N·m/rad while commanding
+    kd: float = 2.5  # N·m·s/rad
 
     @classmethod
-    def from_params(cls, p: dict[str, Any]) -> Motor:
+    def from_params(cls, p: dict[str, Any], kp: float = 100.0, kd: float = 2.5) -> Motor:
         ranges = MotorRanges(
             p.get("position", 12.5),
             p.get("velocity", 50.0),
@@ -67,7 +71,14 @@ class Motor:
             p.get("kp_max", 500.0),
             p.get("kd_max", 5.0),
         )
-        return cls(int(p["id"]), ranges, int(p.get("direction", 1)), float(p.get("offset", 0.0)))
+        return cls(
+            int(p["id"]),
+            ranges,
+            int(p.get("direction", 1)),
+            float(p.get("offset", 0.0)),
+            float(kp if p.get("kp") is None else p["kp"]),
+            float(kd if p.get("kd") is None else p["kd"]),
+        )
 
 
 class CanMitDriver(Driver):
@@ -83,20 +94,21 @@ class CanMitDriver(Driver):
         channel: str = "can0",
         bitrate: int = 1_000_000,
         firmware: str = "cubemars",
-        kp: float = 80.0,
-        kd: float = 2.0,
+        kp: float = 100.0,
+        kd: float = 2.5,
         damping: float = 1.0,
         reply_timeout: float = 0.002,
         max_temperature: float = 80.0,
         connect_timeout: float = 1.0,
+        feedforward: str = "inverse_dynamics",
     ):
         super().__init__(n_joints, period)
-        self.motors = [Motor.from_params(m) for m in motors]
+        self.motors = [Motor.from_params(m, kp, kd) for m in motors]
         if len(self.motors) != n_joints:
             raise DriverError(f"can_mit: {len(self.motors)} motors for {n_joints} joints")
         self.interface, self.channel, self.bitrate = interface, channel, int(bitrate)
         self.damiao = firmware == "damiao"
-        self.kp, self.kd, self.damping = float(kp), float(kd), float(damping)
+        self.damping = float(damping)
         self.reply_timeout, self.max_temperature = reply_timeout, max_temperature
         self.connect_timeout = connect_timeout
         self._bus: can.BusABC | None = None
@@ -113,7 +125,23 @@ class CanMitDriver(Driver):
         self._last_reply = np.zeros(n_joints)
         self._unanswered = np.full(n_joints, np.inf)  # when the oldest unanswered frame was sent
         self._last_command = np.zeros(n_joints)
+        # the motion filter's planned velocity and acceleration (updated in place each
+        # cycle) and the robot's dynamics: v_des and τ_ff of every command
+        self._velocity: FloatArray | None = None
+        self._acceleration: FloatArray | None = None
+        self._dynamics: tuple[pin.Model, pin.Data] | None = None
+        self.inverse_dynamics = feedforward == "inverse_dynamics"
+        self._tau_ff = np.zeros(n_joints)
+        self._previous_velocity = np.zeros(n_joints)
+        self._planned_acceleration = np.zeros(n_joints)
         self._t0 = time.monotonic()
+        # The state's time is when the newest reply was received (the interface's stamp,
+        # wall clock), and each motor's angle is carried to that time with its velocity:
+        # a reply that comes a cycle late then moves nothing twice, and the gate's speeds
+        # span the measurements, not our reads of them.
+        self._stamp0 = time.time()
+        self._stamps = np.full(n_joints, self._stamp0)
+        self._age = np.zeros(n_joints)
         self.temperatures = np.zeros(n_joints)
 
     @property
@@ -151,6 +179,7 @@ class CanMitDriver(Driver):
 
     def _on_activate(self) -> None:
         self._last_command[:] = self._q  # no velocity feed-forward jump on the first command
+        self._previous_velocity[:] = 0.0 if self._velocity is None else self._velocity
 
     def _on_deactivate(self) -> None:
         self._last_command[:] = self._q  # INACTIVE polls with damping only
@@ -172,27 +201,63 @@ class CanMitDriver(Driver):
         if self._bus is not None:
             self._drain(0.0)
             self._check_health()
-        state.q[:] = self._q
+        newest = self._stamps.max()
+        np.subtract(newest, self._stamps, out=self._age)
+        np.multiply(self._qd, self._age, out=state.q)
+        state.q += self._q
         state.qd[:] = self._qd
-        state.t = time.monotonic() - self._t0
+        state.t = newest - self._stamp0
+
+    def follow_motion(
+        self, velocity: FloatArray, acceleration: FloatArray, model: pin.Model
+    ) -> None:
+        """The planned motion (arrays the motion filter updates in place) and the robot's
+        dynamics. Then v_des is the planned velocity and τ_ff = RNEA(q, v, a) of the
+        description; without them v_des is the commands' finite difference, τ_ff 0.
+        A PD on the motor alone lags an accelerating command by about J·a/Kp."""
+        self._velocity, self._acceleration = velocity, acceleration
+        self._dynamics = (model, model.createData())
 
     def write(self, q_command: FloatArray) -> None:
-        self._send(q_command, self.kp, self.kd)
+        tau = self._tau_ff
+        if self.inverse_dynamics and self._dynamics is not None:
+            model, data = self._dynamics
+            # the acceleration the command really has over this period (Ruckig's reported
+            # one is that at the end of its step and jumps between cycles)
+            v = self._velocity
+            np.subtract(v, self._previous_velocity, out=self._planned_acceleration)
+            self._planned_acceleration /= self.period
+            self._previous_velocity[:] = v
+            tau[:] = pin.rnea(model, data, q_command, v, self._planned_acceleration)
+        self._send(q_command, tau)
 
     def advance(self) -> None:
         """Not ACTIVE: a damping-only command per motor, so each one answers with its state."""
         if self._bus is not None:
-            self._send(self._q, 0.0, self.damping, feedforward=False)
+            self._send(self._q, None)
 
-    def _send(self, q: FloatArray, kp: float, kd: float, *, feedforward: bool = True) -> None:
+    def _send(self, q: FloatArray, tau: FloatArray | None) -> None:
+        """One command per motor with its gains; ``tau`` None: damping only (Kp 0, no v_des,
+        no torque)."""
         bus = self._bus
         if bus is None:
             return
+        planned = self._velocity
         for i, m in enumerate(self.motors):
-            v = (q[i] - self._last_command[i]) / self.period if feedforward else 0.0
+            if tau is None:
+                v = t = kp = 0.0
+                kd = self.damping
+            else:
+                kp, kd = m.kp, m.kd
+                v = (
+                    planned[i]
+                    if planned is not None
+                    else (q[i] - self._last_command[i]) / self.period
+                )
+                t = tau[i]
             msg = self._commands[i]
             p = (q[i] - m.offset) * m.direction
-            pack_command(msg.data, m.ranges, p, v * m.direction, kp, kd, 0.0)
+            pack_command(msg.data, m.ranges, p, v * m.direction, kp, kd, t * m.direction)
             try:
                 bus.send(msg, timeout=0.0)
             except can.CanError as exc:
@@ -236,6 +301,7 @@ class CanMitDriver(Driver):
         self._tau[i] = r.t * m.direction
         self.temperatures[i] = max(r.driver_temperature, r.rotor_temperature)
         self._last_reply[i] = time.monotonic()
+        self._stamps[i] = msg.timestamp or time.time()
         self._unanswered[i] = np.inf
         if self.damiao and r.error not in (DamiaoError.ENABLED, DamiaoError.DISABLED):
             name = DamiaoError(r.error).name if r.error in DamiaoError._value2member_map_ else ""
