@@ -462,3 +462,12 @@ def test_sighup_reload_takes_only_the_keys_a_process_may_change(
         assert "learner.coach.beta: should be less than or equal to 1" in caplog.text
     finally:
         reloader.uninstall()
+
+
+def test_profile_reference_doc_is_generated_from_the_schema() -> None:
+    from coachd.config.schema_doc import render
+
+    doc = Path(__file__).resolve().parents[1] / "docs" / "profiles.md"
+    assert doc.read_text() == render(), (
+        "regenerate: python -m coachd.config.schema_doc > docs/profiles.md"
+    )

@@ -11,6 +11,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 
 from coachd.config.build import home_pose, robot_model, task_parts
 from coachd.config.errors import Problem
@@ -91,6 +92,11 @@ def _limits(profile: Profile, robot: RobotModel) -> Iterator[Problem]:
             yield _p(f"limits.workspace.min[{i}]", f"{axis}: min must be below max")
 
 
+def _home(profile: Profile, n: int) -> np.ndarray:
+    home = profile.robot.home
+    return np.asarray(home, float) if home is not None and len(home) == n else np.zeros(n)
+
+
 def _fits(value: float | list[float], n: int) -> bool:
     return not isinstance(value, list) or len(value) == n
 
@@ -143,6 +149,22 @@ def _can(profile: Profile, d: CanMit, n: int, kin: Kinematics) -> Iterator[Probl
             f"{rate:g} Hz × {n} motors needs {load:.0%} of {d.bitrate} bit/s "
             f"(at most {CAN_MAX_LOAD:.0%})",
         )
+    acc = profile.limits.acceleration
+    if len(d.motors) == n and _fits(acc, n):
+        # each joint alone at its acceleration limit, at home: the torque the drive must give
+        inertia = np.diag(pin.crba(kin.model, kin.model.createData(), _home(profile, n)))
+        a = np.broadcast_to(np.asarray(acc, float), (n,))
+        for i, m in enumerate(d.motors):
+            need = inertia[i] * a[i]
+            if need > m.torque:
+                where = (
+                    f"limits.acceleration[{i}]" if isinstance(acc, list) else "limits.acceleration"
+                )
+                yield _p(
+                    where,
+                    f"{a[i]:g} rad/s² needs {need:.1f} N·m on joint {i} ({inertia[i]:.3g} kg·m² "
+                    f"at home), motor {m.id} gives ±{m.torque:g}",
+                )
     pos = profile.limits.position
     lower = np.asarray(pos.lower) if pos and len(pos.lower) == n else kin.lower
     upper = np.asarray(pos.upper) if pos and len(pos.upper) == n else kin.upper

@@ -22,10 +22,12 @@ driver:
     - {id: 2, position: 12.5, velocity: 50.0, torque: 12.0, kp_max: 500.0, kd_max: 5.0}
 
 limits:
-  # a torque-controlled arm overshoots a move planned at the velocity limit more than a
-  # stiff industrial servo (measured here: up to ~20 % on the return moves): plan below
-  # the sim's 20 rad/s and give the gate's measured-speed check more room
+  # what 12 N·m motors can do with these links (joint 0 carries 0.28 kg·m² at home:
+  # `coachd config check` refuses an acceleration the torque cannot give); a torque-
+  # controlled arm also overshoots a planned speed more than a stiff industrial servo
   velocity: 15.0                # rad/s (the drive: ±50; the via-point optimum: ~10)
+  acceleration: [35.0, 150.0]   # rad/s²
+  jerk: [2000.0, 10000.0]       # rad/s³
   velocity_margin: 1.3          # the gate faults above 19.5 rad/s measured
 
 bus:
