@@ -61,6 +61,7 @@ class URDriver(Driver):
         self._idle_cycles = 0
         self._last_stamp = -1.0
         self._stale = 0
+        self._link_lost = False  # the robot's socket closed: no call may go to ur-rtde's control
         self.stale_timeout = stale_timeout
 
     def _on_configure(self) -> None:
@@ -78,6 +79,7 @@ class URDriver(Driver):
         self._idle_cycles = 0
         self._last_stamp = -1.0
         self._stale = 0
+        self._link_lost = False
 
     def clear_faults(self) -> None:
         """On an operator re-arm: reconnect what was lost, restart the script if it stopped."""
@@ -95,6 +97,7 @@ class URDriver(Driver):
             raise DriverError(f"ur_rtde: re-arm could not restore the connection: {exc}") from None
         self._watchdog_set = False  # set again at the next activation
         self._stale = 0
+        self._link_lost = False
 
     def _on_activate(self) -> None:
         if self._recv.getSafetyMode() != SAFETY_NORMAL:
@@ -106,11 +109,17 @@ class URDriver(Driver):
 
     def _lost(self, exc: RuntimeError) -> None:
         # ur-rtde raises RuntimeError when its connection breaks mid-call
+        self._link_lost = True
         self.report(
             DriverFault(FaultKind.CONNECTION_LOST, f"ur-rtde: {exc}", time.monotonic() - self._t0)
         )
 
     def _on_deactivate(self) -> None:
+        if self._link_lost:
+            # never call into the control interface then: on a dead socket ur-rtde's calls
+            # try to reconnect and block (measured: for good); the RTDE watchdog set at
+            # activation stops the robot
+            return
         try:
             if self._ctrl is not None and self._ctrl.isConnected():
                 self._ctrl.servoStop()
@@ -127,12 +136,14 @@ class URDriver(Driver):
     def _check(self) -> None:
         r, t = self._recv, time.monotonic() - self._t0
         if not r.isConnected():
+            self._link_lost = True
             self.report(DriverFault(FaultKind.CONNECTION_LOST, "RTDE receive connection lost", t))
             return
         stamp = r.getTimestamp()
         if stamp == self._last_stamp:
             self._stale += 1
             if self._stale * self.period > self.stale_timeout:
+                self._link_lost = True  # data stopped: the socket may be dead too (see above)
                 self.report(
                     DriverFault(FaultKind.TIMEOUT, f"no new RTDE data for {self._stale} cycles", t)
                 )
