@@ -9,7 +9,11 @@ from pathlib import Path
 
 from coachd import __version__
 from coachd.config.cli import add_config_parser, add_profile_args
+from coachd.config.errors import ProfileError
 from coachd.errors import CoachdError
+
+
+EX_CONFIG = 78  # sysexits.h: a configuration error; units set RestartPreventExitStatus=78
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -277,6 +281,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
+    except ProfileError as exc:  # systemd's units do not restart on this (EX_CONFIG)
+        print(f"coachd {args.command}: error: {exc}", file=sys.stderr)
+        return EX_CONFIG
     except CoachdError as exc:
         print(f"coachd {args.command}: error: {exc}", file=sys.stderr)
         return 2

@@ -420,7 +420,7 @@ def test_config_commands(tmp_path: Path) -> None:
         capture_output=True,
         text=True,
     )
-    assert daemon.returncode == 2 and "loop.rtae: unknown key" in daemon.stderr
+    assert daemon.returncode == 78 and "loop.rtae: unknown key" in daemon.stderr
 
 
 def test_a_lab_s_profile_folder_comes_first_and_may_extend_the_shipped_one(
@@ -471,3 +471,17 @@ def test_profile_reference_doc_is_generated_from_the_schema() -> None:
     assert doc.read_text() == render(), (
         "regenerate: python -m coachd.config.schema_doc > docs/profiles.md"
     )
+
+
+def test_a_profile_error_exits_78_so_systemd_does_not_retry_it() -> None:
+    units = Path(__file__).resolve().parents[1] / "systemd"
+    for unit in ("coachd-daemon@.service", "coachd-learner@.service", "coachd-record@.service"):
+        assert "RestartPreventExitStatus=78" in (units / unit).read_text()
+    learner = subprocess.run(
+        [sys.executable, "-m", "coachd.cli", "learner", "--profile", "sim-iiwa"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert learner.returncode == 78
+    assert "sim-iiwa.yaml: task.kind: none: nothing to learn" in learner.stderr

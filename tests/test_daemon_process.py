@@ -78,4 +78,4 @@ def test_fast_mode_and_unknown_profile():
         text=True,
         timeout=60,
     )
-    assert bad.returncode == 2 and "unknown profile 'nope'" in bad.stderr
+    assert bad.returncode == 78 and "unknown profile 'nope'" in bad.stderr

@@ -19,6 +19,7 @@ import numpy as np
 
 from coachd.bus.schema import Dims
 from coachd.config.build import learner_settings, resolve, sim_setup, task_parts
+from coachd.config.errors import Problem, ProfileError
 from coachd.config.loader import LoadedProfile
 from coachd.daemon.setup import bus_dims
 from coachd.errors import ParameterError
@@ -75,9 +76,15 @@ def learning_setup(
     parts = task_parts(prof, n_joints)
     s = settings or learner_settings(prof)
     if parts is None:
-        raise ParameterError(
-            f"profile {loaded.name!r} has no learning task (task.kind none); "
-            "ones with a task: sim, sim-letters"
+        raise ProfileError(
+            [
+                Problem(
+                    str(loaded.path),
+                    "task.kind",
+                    "none: nothing to learn on this profile (with a task: sim, sim-letters, "
+                    "can-arm)",
+                )
+            ]
         )
     task = parts.task
     if isinstance(task, ViaPointTask):
