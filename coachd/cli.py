@@ -12,7 +12,6 @@ from coachd.config.cli import add_config_parser, add_profile_args
 from coachd.config.errors import ProfileError
 from coachd.errors import CoachdError
 
-
 EX_CONFIG = 78  # sysexits.h: a configuration error; units set RestartPreventExitStatus=78
 
 
