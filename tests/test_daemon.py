@@ -265,3 +265,20 @@ def test_motion_filter_survives_ruckig_round_off_at_rest() -> None:
     f._inp.current_velocity = [-3.33066907387547e-16, 4.440892098500626e-16]
     assert f.follow(q, np.zeros(2), np.zeros(2))
     np.testing.assert_allclose(f.position, q)
+
+
+def test_motion_filter_takes_a_target_arriving_decelerating_at_the_velocity_limit():
+    """Ruckig refuses a target whose state, run backwards, was faster than the limit (a
+    policy's feed-forward under an advice flood did this); the filter cuts its acceleration."""
+    import numpy as np
+
+    from coachd.daemon.motion_filter import MotionFilter
+
+    f = MotionFilter(0.002, [20.0, 20.0], [400.0, 400.0], [20000.0, 20000.0])
+    f.reset(np.zeros(2))
+    for _ in range(100):
+        f.follow(np.array([0.5, -0.5]), np.array([19.99, -19.99]), np.array([-300.0, 300.0]))
+        assert np.all(np.abs(f.velocity) <= 20.0 + 1e-9)
+    # accelerating toward the limit is reachable as it is, and left alone
+    f.follow(np.array([0.6, -0.6]), np.array([19.9, -19.9]), np.array([300.0, -300.0]))
+    np.testing.assert_allclose(f._ff_a, [300.0, -300.0])

@@ -60,6 +60,10 @@ class MotionFilter:
         self._v_min, self._a_min = -v, -a
         self._ff_v = np.zeros(n)
         self._ff_a = np.zeros(n)
+        self._two_j = 2.0 * j * (1.0 - 1e-6)  # a hair inside: Ruckig checks the bound exactly
+        self._room = np.zeros(n)
+        self._va = np.zeros(n)
+        self._slowing = np.zeros(n, bool)
 
     def reset(self, q: ArrayLike, qd: ArrayLike | None = None) -> None:
         """Start from the measured state (at activation, after a fault)."""
@@ -129,8 +133,29 @@ class MotionFilter:
         else:
             np.minimum(target_acceleration, self._a_max, out=self._ff_a)
             np.maximum(self._ff_a, self._a_min, out=self._ff_a)
+            if target_velocity is not None:
+                self._brakeable_acceleration()
             inp.target_acceleration = self._ff_a
         return self._step()
+
+    def _brakeable_acceleration(self) -> None:
+        """A target state must be reachable within the velocity limit: one that arrives
+        decelerating (v·a < 0) was faster just before, by a²/(2j), so near v_max its
+        acceleration is cut to |a| ≤ sqrt(2·j·(v_max − |v|)). (Seen under an advice flood:
+        Ruckig refused such a target — "will inevitably have reached 20.0065" — and the
+        loop faulted.)"""
+        room, v, a, slowing = self._room, self._ff_v, self._ff_a, self._slowing
+        np.abs(v, out=room)
+        np.subtract(self._v_max, room, out=room)
+        np.maximum(room, 0.0, out=room)
+        np.multiply(room, self._two_j, out=room)
+        np.sqrt(room, out=room)  # the largest |a| that still brakes in time
+        np.multiply(v, a, out=self._va)
+        np.less(self._va, 0.0, out=slowing)
+        np.abs(a, out=self._va)
+        np.minimum(self._va, room, out=self._va)
+        np.copysign(self._va, a, out=self._va)
+        np.copyto(a, self._va, where=slowing)
 
     def stop(self) -> bool:
         """One step of a jerk-limited stop; True once at standstill."""
