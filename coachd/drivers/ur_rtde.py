@@ -33,6 +33,7 @@ PLAYING = 2
 PROTECTIVE_STOP_BIT = 1 << 2
 EMERGENCY_STOP_BIT = 1 << 7
 SAFETY_NORMAL = 1
+REARM_WAIT = 2.0  # s a re-arm waits for the restarted script to show in the data stream
 
 
 class URDriver(Driver):
@@ -95,6 +96,11 @@ class URDriver(Driver):
                 self._ctrl.reuploadScript()
         except RuntimeError as exc:
             raise DriverError(f"ur_rtde: re-arm could not restore the connection: {exc}") from None
+        # the data stream says PLAYING a few packets after the script runs again: wait for
+        # it (bounded), or the next cycle's check faults again on the stale runtime state
+        deadline = time.monotonic() + REARM_WAIT
+        while self._recv.getRuntimeState() != PLAYING and time.monotonic() < deadline:
+            time.sleep(0.01)
         self._watchdog_set = False  # set again at the next activation
         self._stale = 0
         self._link_lost = False
