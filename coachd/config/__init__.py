@@ -9,7 +9,6 @@ from coachd.config.errors import Problem, ProfileError
 from coachd.config.loader import (
     DEFAULT_PROFILE,
     LoadedProfile,
-    check_file,
     load_profile,
     shipped_profiles,
 )
@@ -19,7 +18,6 @@ __all__ = [
     "LoadedProfile",
     "Problem",
     "ProfileError",
-    "check_file",
     "load_profile",
     "shipped_profiles",
 ]

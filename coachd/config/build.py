@@ -129,17 +129,7 @@ def initial_primitive(
 
 def loop_config(profile: Profile, pace: bool = True) -> LoopConfig:
     lp = profile.loop
-    return LoopConfig(
-        1.0 / lp.rate,
-        pace=pace,
-        spin=lp.spin,
-        max_consecutive_misses=lp.max_consecutive_misses,
-        settle_time=lp.settle_time,
-        start_tolerance=lp.start_tolerance,
-        realtime_priority=lp.realtime_priority,
-        lock_memory=lp.lock_memory,
-        late_threshold=lp.late_threshold,
-    )
+    return LoopConfig(1.0 / lp.rate, pace=pace, **lp.model_dump(exclude={"rate"}))
 
 
 def motion_limits(profile: Profile) -> MotionLimits:
@@ -192,14 +182,16 @@ def sim_setup(loaded: LoadedProfile, *, pace: bool = True) -> SimSetup:
 
 def learner_settings(profile: Profile) -> LearnerSettings:
     lr, c = profile.learner, profile.learner.coach
-    e = tuple(c.error_magnitude) if isinstance(c.error_magnitude, list) else c.error_magnitude
+    coach = c.model_dump()
+    if isinstance(c.error_magnitude, list):
+        coach["error_magnitude"] = tuple(c.error_magnitude)
     return LearnerSettings(
         updater=lr.updater,
         exploration_std=lr.exploration_std,
         anneal_updates=lr.anneal_updates,
         eliteness=lr.eliteness,
         hybrid=HybridConfig(lr.rollouts_per_update, lr.reuse),
-        coach=CoachConfig(e, c.beta, c.bias, c.delay_min, c.delay_max, c.max_alpha),
+        coach=CoachConfig(**coach),
         teacher=teacher_config(profile),
     )
 

@@ -53,10 +53,6 @@ def add_config_parser(sub: argparse._SubParsersAction) -> None:
     show.set_defaults(func=_show)
 
 
-def _ref(text: str) -> str | Path:
-    return text if text in known_profiles() else Path(text)
-
-
 def _check(args: argparse.Namespace) -> int:
     import sys
 
@@ -65,7 +61,7 @@ def _check(args: argparse.Namespace) -> int:
     bad = 0
     for text in args.profiles:
         try:
-            loaded = load_profile(_ref(text))
+            loaded = load_profile(text)
         except ProfileError as exc:
             bad += 1
             print(f"{text}: {len(exc.problems)} problem(s)", file=sys.stderr)
@@ -77,5 +73,5 @@ def _check(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    print(load_profile(_ref(args.profile), args.overrides).to_yaml(), end="")
+    print(load_profile(args.profile, args.overrides).to_yaml(), end="")
     return 0

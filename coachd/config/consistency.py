@@ -31,7 +31,7 @@ def check_consistency(profile: Profile, file: Path) -> list[Problem]:
         kin = robot.kinematics()
     except (CoachdError, OSError, RuntimeError, ValueError) as exc:
         return [_p("robot.description", f"cannot build the robot from it: {exc}")]
-    problems = list(_limits(profile, robot))
+    problems = list(_limits(profile, robot, kin))
     problems += _driver(profile, kin)
     problems += _task(profile, robot)
     problems += _learning(profile)
@@ -42,7 +42,10 @@ def check_consistency(profile: Profile, file: Path) -> list[Problem]:
     except CoachdError as exc:
         return [_p("task", str(exc))]
     home = home_pose(profile, robot, parts)
-    return list(_home_and_primitive(profile, robot, home))
+    problems = list(_home_and_primitive(profile, robot, kin, home))
+    if isinstance(profile.driver, CanMit) and not problems:
+        problems += _can_torque(profile, profile.driver, kin, home)
+    return problems
 
 
 def _p(path: str, reason: str) -> Problem:
@@ -54,8 +57,7 @@ def _per_joint(value: float | list[float], n: int, key: str) -> Iterator[Problem
         yield _p(key, f"has {len(value)} values, the robot {n} joints")
 
 
-def _limits(profile: Profile, robot: RobotModel) -> Iterator[Problem]:
-    kin = robot.kinematics()
+def _limits(profile: Profile, robot: RobotModel, kin: Kinematics) -> Iterator[Problem]:
     n = kin.n_joints
     lim = profile.limits
     for key in ("velocity", "acceleration", "jerk"):
@@ -90,11 +92,6 @@ def _limits(profile: Profile, robot: RobotModel) -> Iterator[Problem]:
     for i, axis in enumerate("xyz"):
         if w.min[i] >= w.max[i]:
             yield _p(f"limits.workspace.min[{i}]", f"{axis}: min must be below max")
-
-
-def _home(profile: Profile, n: int) -> np.ndarray:
-    home = profile.robot.home
-    return np.asarray(home, float) if home is not None and len(home) == n else np.zeros(n)
 
 
 def _fits(value: float | list[float], n: int) -> bool:
@@ -149,22 +146,6 @@ def _can(profile: Profile, d: CanMit, n: int, kin: Kinematics) -> Iterator[Probl
             f"{rate:g} Hz × {n} motors needs {load:.0%} of {d.bitrate} bit/s "
             f"(at most {CAN_MAX_LOAD:.0%})",
         )
-    acc = profile.limits.acceleration
-    if len(d.motors) == n and _fits(acc, n):
-        # each joint alone at its acceleration limit, at home: the torque the drive must give
-        inertia = np.diag(pin.crba(kin.model, kin.model.createData(), _home(profile, n)))
-        a = np.broadcast_to(np.asarray(acc, float), (n,))
-        for i, m in enumerate(d.motors):
-            need = inertia[i] * a[i]
-            if need > m.torque:
-                where = (
-                    f"limits.acceleration[{i}]" if isinstance(acc, list) else "limits.acceleration"
-                )
-                yield _p(
-                    where,
-                    f"{a[i]:g} rad/s² needs {need:.1f} N·m on joint {i} ({inertia[i]:.3g} kg·m² "
-                    f"at home), motor {m.id} gives ±{m.torque:g}",
-                )
     pos = profile.limits.position
     lower = np.asarray(pos.lower) if pos and len(pos.lower) == n else kin.lower
     upper = np.asarray(pos.upper) if pos and len(pos.upper) == n else kin.upper
@@ -186,6 +167,26 @@ def _can(profile: Profile, d: CanMit, n: int, kin: Kinematics) -> Iterator[Probl
                     f"driver.motors[{i}].velocity",
                     f"±{m.velocity:g} rad/s cannot carry limits.velocity {vel[i]:g}",
                 )
+
+
+def _can_torque(
+    profile: Profile, d: CanMit, kin: Kinematics, home: np.ndarray
+) -> Iterator[Problem]:
+    """Each joint alone at its acceleration limit, at home: the torque its drive must give."""
+    n, acc = kin.n_joints, profile.limits.acceleration
+    if len(d.motors) != n or not _fits(acc, n):
+        return
+    inertia = np.diag(pin.crba(kin.model, kin.model.createData(), home))
+    a = np.broadcast_to(np.asarray(acc, float), (n,))
+    for i, m in enumerate(d.motors):
+        need = inertia[i] * a[i]
+        if need > m.torque:
+            where = f"limits.acceleration[{i}]" if isinstance(acc, list) else "limits.acceleration"
+            yield _p(
+                where,
+                f"{a[i]:g} rad/s² needs {need:.1f} N·m on joint {i} ({inertia[i]:.3g} kg·m² "
+                f"at home), motor {m.id} gives ±{m.torque:g}",
+            )
 
 
 def _task(profile: Profile, robot: RobotModel) -> Iterator[Problem]:
@@ -232,8 +233,9 @@ def _learning(profile: Profile) -> Iterator[Problem]:
         )
 
 
-def _home_and_primitive(profile: Profile, robot: RobotModel, home: np.ndarray) -> Iterator[Problem]:
-    kin = robot.kinematics()
+def _home_and_primitive(
+    profile: Profile, robot: RobotModel, kin: Kinematics, home: np.ndarray
+) -> Iterator[Problem]:
     n = kin.n_joints
     lim = profile.limits
     lower = np.asarray(lim.position.lower) if lim.position else kin.lower

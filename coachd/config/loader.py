@@ -130,15 +130,6 @@ def load_profile(ref: str | Path = DEFAULT_PROFILE, overrides: Sequence[str] = (
     return LoadedProfile(name, tuple(files), tuple(overrides), profile)
 
 
-def check_file(path: str | Path) -> list[Problem]:
-    """Every problem of a profile file (empty: it loads)."""
-    try:
-        load_profile(Path(path))
-    except ProfileError as exc:
-        return list(exc.problems)
-    return []
-
-
 # ---- reading and merging
 
 

@@ -51,18 +51,16 @@ def run_daemon(
     *,
     rollouts: int | None = None,
     duration: float | None = None,
-    rate: float | None = None,
     pace: bool = True,
     realtime_priority: int | None = None,
     lock_memory: bool | None = None,
-    bus: BusConfig | bool | None = None,
+    bus: BusConfig | None = None,
     mode: str = "repeat",
 ) -> dict[str, object]:
-    """Run the daemon on a profile; ``bus=True`` uses the profile's bus settings."""
     if mode not in MODES:
         raise ParameterError(f"mode {mode!r}: use one of {MODES}")
     inherited = take_inherited_realtime()  # before any thread exists
-    loaded = resolve(profile, (f"loop.rate={rate!r}",) if rate else ())
+    loaded = resolve(profile)
     setup = sim_setup(loaded, pace=pace)
     loop = setup.loop
     setup = with_loop(
@@ -70,13 +68,11 @@ def run_daemon(
         realtime_priority=realtime_priority or inherited or loop.realtime_priority,
         lock_memory=loop.lock_memory if lock_memory is None else lock_memory,
     )
-    if bus is True:
-        bus = bus_config(loaded.profile)
     completed: list[bool] = []
     core = build_core(setup)
     link = None
     session = None
-    if isinstance(bus, BusConfig):
+    if bus is not None:
         session = open_bus(bus, "daemon", bus_dims(setup))  # before real-time scheduling
         state_rate = loaded.profile.telemetry.state_rate
         link = BusLink(session, core, state_rate=state_rate, auto=mode == "auto")

@@ -41,11 +41,9 @@ def run_learner(
         stop["requested"] = True
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    assert setup.source is not None
     # SIGHUP: the COACH constants change between roll-outs; the rest needs a restart
     reloader = ProfileReloader(setup.source, ("learner.coach",), "learner").install()
     try:
-        assert setup.source is not None
         with open_bus(bus or bus_config(setup.source.profile), "learner", setup.dims) as session:
             service = LearnerService(
                 setup, session, method=method, seed=seed, checkpoint=checkpoint

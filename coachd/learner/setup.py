@@ -40,6 +40,7 @@ FloatArray = np.ndarray
 
 @dataclass(frozen=True)
 class LearningSetup:
+    source: LoadedProfile  # the profile it was built from (reloaded on SIGHUP)
     profile: str
     task: Task
     primitive: LinearPrimitive  # in the task's units
@@ -51,7 +52,6 @@ class LearningSetup:
     default_method: str = "hybrid"
     offset: FloatArray | None = None  # robot = offset + scale · task units (None: identity)
     scale: float = 1.0
-    source: LoadedProfile | None = None  # the profile it was built from (reloaded on SIGHUP)
 
     def coach(self) -> Coach:
         return self.make_coach()
@@ -89,6 +89,7 @@ def learning_setup(
     task = parts.task
     if isinstance(task, ViaPointTask):
         setup = LearningSetup(
+            loaded,
             loaded.name,
             task,
             parts.policy,
@@ -98,7 +99,6 @@ def learning_setup(
             lambda: viapoint_coach(task, task.initial_primitive(), s.coach),
             ViaPointTeacher,
             default_method=prof.learner.method,
-            source=loaded,
         )
     else:
         arm = parts.arm
@@ -111,6 +111,7 @@ def learning_setup(
             )
 
         setup = LearningSetup(
+            loaded,
             loaded.name,
             task,
             policy,
@@ -122,7 +123,6 @@ def learning_setup(
             default_method=prof.learner.method,
             offset=arm.centre[:2].copy(),
             scale=arm.scale,
-            source=loaded,
         )
     robot = setup.to_robot_weights(setup.primitive.weights)
     if setup.primitive.layout != daemon.primitive.layout or not np.allclose(

@@ -83,11 +83,9 @@ def run_teacher(
     setup = learning_setup(profile)
     cfg = dataclasses.replace(config or setup.settings.teacher, seed=seed + 10_000)
     judge = setup.make_teacher(cfg)
-    assert setup.source is not None
     with open_bus(bus or bus_config(setup.source.profile), "client", setup.dims) as session:
         client = AdviceClient(session, "teacher", RateLimit(rate=50.0, burst=10))
         teacher = BusTeacher(client, judge, setup.task.reference, setup.to_task)
-        assert setup.source is not None
         reloader = ProfileReloader(setup.source, ("teacher",), "teacher").install()
         box = session.mailbox(State, Progress, Event)
         end = None if duration is None else time.monotonic() + duration

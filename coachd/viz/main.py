@@ -11,7 +11,7 @@ from typing import Any
 
 from coachd.bus.messages import Advice, Event, Progress, Rollout, State
 from coachd.bus.session import BusConfig, open_bus
-from coachd.config.build import bus_config, daemon_setup
+from coachd.config.build import bus_config, robot_model
 from coachd.config.cli import profile_from_args
 from coachd.config.loader import LoadedProfile
 from coachd.launch.signals import interrupt_on_signals
@@ -32,8 +32,7 @@ def run_recorder(
     from coachd.viz.recorder import RerunLogger, open_recording  # Rerun only in this process
 
     setup = learning_setup(profile)
-    assert setup.source is not None
-    kin = daemon_setup(setup.source).robot.kinematics()
+    kin = robot_model(setup.source.profile, setup.source.path).kinematics()
     rec = open_recording(save=save, viewer=viewer, connect=connect)
     counts = {"state": 0, "advice": 0, "rollout": 0, "progress": 0, "event": 0}
     with open_bus(

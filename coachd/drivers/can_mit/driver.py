@@ -22,7 +22,7 @@ interface going bus-off (CONNECTION_LOST).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import can
@@ -63,14 +63,9 @@ class Motor:
     kd: float = 2.5  # N·m·s/rad
 
     @classmethod
-    def from_params(cls, p: dict[str, Any], kp: float = 100.0, kd: float = 2.5) -> Motor:
-        ranges = MotorRanges(
-            p.get("position", 12.5),
-            p.get("velocity", 50.0),
-            p.get("torque", 12.0),
-            p.get("kp_max", 500.0),
-            p.get("kd_max", 5.0),
-        )
+    def from_params(cls, p: dict[str, Any], kp: float, kd: float) -> Motor:
+        """A profile's ``motors[]`` entry; its own kp/kd, else the driver's ``kp``/``kd``."""
+        ranges = MotorRanges(**{f.name: p[f.name] for f in fields(MotorRanges) if f.name in p})
         return cls(
             int(p["id"]),
             ranges,
@@ -124,6 +119,7 @@ class CanMitDriver(Driver):
         self._tau = np.zeros(n_joints)
         self._last_reply = np.zeros(n_joints)
         self._unanswered = np.full(n_joints, np.inf)  # when the oldest unanswered frame was sent
+        self._waiting = np.zeros(n_joints)
         self._last_command = np.zeros(n_joints)
         # the motion filter's planned velocity and acceleration (updated in place each
         # cycle) and the robot's dynamics: v_des and τ_ff of every command
@@ -310,7 +306,8 @@ class CanMitDriver(Driver):
     def _check_health(self) -> None:
         if self.health.faulted:
             return
-        waiting = time.monotonic() - self._unanswered  # -inf: everything answered
+        waiting = self._waiting
+        np.subtract(time.monotonic(), self._unanswered, out=waiting)  # -inf: all answered
         worst = int(np.argmax(waiting))
         if waiting[worst] > self.reply_timeout:
             self._fault(
