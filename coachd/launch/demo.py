@@ -29,6 +29,10 @@ from coachd.launch.processes import ProcessGroup, coachd_command, free_port
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
 
+# the daemon asks for SCHED_FIFO as on a lab PC (a note, not an error, where not permitted):
+# without it four processes starting at once on two cores can stall its loop 10 ms
+RT = ("--realtime-priority", "50")
+
 
 @dataclass(frozen=True)
 class DemoOptions:
@@ -67,7 +71,7 @@ def _run(opts: DemoOptions) -> dict[str, Any]:
     try:
         group.start(
             "daemon",
-            coachd_command("daemon", *profile_args, "--mode", "auto", *bus_args),
+            coachd_command("daemon", *profile_args, "--mode", "auto", *RT, *bus_args),
         )
         with open_bus(bus_config(loaded.profile, endpoint), "client", setup.dims) as bus:
             daemons = bus.presence("daemon")
