@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -100,6 +101,118 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+STEAL_SAMPLE_S = 0.05  # the steal sampler's period (/proc/stat counts in 10 ms ticks)
+
+
+def sample_steal(out: Path) -> None:
+    """Sample each CPU's steal time (/proc/stat: the hypervisor ran something else while
+    this VM's virtual CPU was ready) every ``STEAL_SAMPLE_S`` until SIGTERM, then write
+    ``{"tick_s", "samples": [[monotonic s, steal ticks of cpu0, cpu1, …], …]}`` to ``out``."""
+    tick = 1.0 / os.sysconf("SC_CLK_TCK")
+    samples: list[list[float]] = []
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    while not stop:
+        with open("/proc/stat") as f:
+            cpus = [line.split() for line in f if line.startswith("cpu") and line[3] != " "]
+        samples.append([time.monotonic(), *(int(c[8]) for c in cpus)])
+        time.sleep(STEAL_SAMPLE_S)
+    out.write_text(json.dumps({"tick_s": tick, "samples": samples}))
+
+
+class StealSampler:
+    """:func:`sample_steal` in a process of its own (niced: it must not be what it measures)."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.proc = subprocess.Popen(
+            ["nice", "-n", "10", sys.executable, __file__, "--sample-steal", str(out)]
+        )
+
+    def stop(self) -> dict:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=10)
+        data = json.loads(self.out.read_text())
+        self.out.unlink()
+        return data
+
+
+def steal_between(steal: dict, cpu: int | None, t0: float, t1: float) -> float | None:
+    """Steal time (ms) on ``cpu`` in the samples around [t0, t1] (monotonic s): from the last
+    sample before t0 to the first after t1 (None: no CPU, or no sample covers it)."""
+    if cpu is None:
+        return None
+    samples = steal["samples"]
+    before = [s for s in samples if s[0] <= t0]
+    after = [s for s in samples if s[0] >= t1]
+    if not before or not after:
+        return None
+    return (after[0][1 + cpu] - before[-1][1 + cpu]) * steal["tick_s"] * 1e3
+
+
+def total_steal_s(steal: dict, cpu: int | None) -> float | None:
+    samples = steal["samples"]
+    if cpu is None or len(samples) < 2:
+        return None
+    return (samples[-1][1 + cpu] - samples[0][1 + cpu]) * steal["tick_s"]
+
+
+# the FRI driver's shutdown line (FriDriver.late_summary), one entry per late reply
+_LATE_ENTRY = re.compile(
+    r"message (\d+): (\d+) µs = (\d+) queued behind the daemon's work \+ (\d+) woken late "
+    r"\+ (\d+) GIL \+ (\d+) cycle"
+)
+PARTS = ("queued", "woken_late", "gil", "cycle")
+
+
+def parse_late_replies(text: str) -> dict[int, dict[str, float]]:
+    """The daemon's late replies from its log, by the robot's sequence counter (µs)."""
+    out = {}
+    for m in _LATE_ENTRY.finditer(text):
+        seq, total, *parts = (int(g) for g in m.groups())
+        out[seq] = {"arrival_to_sent_us": total, **dict(zip(PARTS, parts, strict=True))}
+    return out
+
+
+def attribute(
+    robot_late: list, daemon_late: dict[int, dict], steal: dict, cpus: dict, slowest: int = 10
+) -> list[dict]:
+    """Where each of the robot's slowest late replies came from.
+
+    The robot's latency runs from its send to the reply's arrival (kernel stamps on
+    both sides of the loopback). The daemon's record splits its own share: its datagram
+    waited queued behind the daemon's earlier work, the kernel (or the hypervisor) woke it
+    late, it waited for the GIL, its cycle ran. A late reply the daemon answered within a
+    period of its datagram's arrival was late outside the daemon (the robot's side or the
+    kernel's delivery). Steal time on each CPU around it says whether the hypervisor took
+    the CPU away meanwhile.
+    """
+    rows = []
+    for seq, latency_us, sent in sorted(robot_late, key=lambda r: -r[1])[:slowest]:
+        d = daemon_late.get(seq)
+        row: dict = {"sequence": seq, "robot_latency_us": round(latency_us)}
+        t1 = sent + latency_us * 1e-6
+        row["steal_ms"] = {who: steal_between(steal, cpu, sent, t1) for who, cpu in cpus.items()}
+        if d is None:
+            row["daemon"] = None
+            row["cause"] = "outside the daemon (it answered within a period of arrival)"
+        else:
+            row["daemon"] = d
+            part = max(PARTS, key=lambda k: d[k])
+            cause = {
+                "queued": "the daemon's own work (busy with the cycle before)",
+                "woken_late": "the kernel woke the daemon late",
+                "gil": "the daemon's other threads (GIL)",
+                "cycle": "the daemon's own work (its cycle)",
+            }[part]
+            stolen = row["steal_ms"].get("client")
+            if part == "woken_late" and stolen:
+                cause = f"the hypervisor: {stolen:.0f} ms stolen from the daemon's CPU"
+            row["cause"] = cause
+        rows.append(row)
+    return rows
+
+
 def _time_in(states: list, name: str, end: float) -> float:
     """Seconds the robot's session spent in ``name`` (its state log: [t, state] changes)."""
     total = 0.0
@@ -137,6 +250,7 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     if client_cpu is not None:  # off the robot's CPU (its threads, started later, inherit it)
         os.sched_setaffinity(daemon.pid, {client_cpu})
     time.sleep(1.5)  # the daemon binds its port and waits for the robot
+    steal = StealSampler(out_dir / f"steal_{period_ms}ms.json")
     emu = subprocess.Popen(
         _emulator_command(port, period_ms, seconds),
         stdout=subprocess.PIPE,
@@ -153,11 +267,15 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     robot_out, robot_err = emu.communicate(timeout=60)
     out, _ = daemon.communicate(timeout=60)
     log.close()
+    stolen = steal.stop()
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {robot_err.strip()[-500:]}")
     robot = json.loads(robot_out)
     d = json.loads(out[out.index("{") :])
     states = robot["states"]
+    robot_cpu, client_cpu = _cpus()
+    cpus = {"robot": robot_cpu, "client": client_cpu}
+    daemon_late = parse_late_replies((out_dir / f"daemon_{period_ms}ms.log").read_text())
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
@@ -167,6 +285,9 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
         "loadavg_after": os.getloadavg(),
         "robot": robot,
         "daemon": {k: d[k] for k in ("rollouts", "completed", "phase", "fault", "timing")},
+        "cpus": cpus,
+        "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
+        "late_replies": attribute(robot["late_replies"], daemon_late, stolen, cpus),
     }
 
 
@@ -376,6 +497,28 @@ def in_process_table(runs: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _steal_text(steal: dict) -> str:
+    def one(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    return f"{one(steal.get('client'))} / {one(steal.get('robot'))}"
+
+
+def _slowest_text(late: list[dict]) -> str:
+    """The slowest late reply: the robot's latency, the daemon's split of it, the cause."""
+    if not late:
+        return "none late"
+    r = late[0]
+    d = r["daemon"]
+    split = ""
+    if d is not None:
+        split = (
+            f" ({d['queued']} queued + {d['woken_late']} woken late + {d['gil']} GIL + "
+            f"{d['cycle']} cycle)"
+        )
+    return f"{r['robot_latency_us'] / 1e3:.2f} ms{split}: {r['cause']}"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -399,7 +542,11 @@ def main(argv: list[str] | None = None) -> int:
         default=["compiled", "python"],
         help="with --in-process: the driver's codec(s), compared in one run",
     )
+    ap.add_argument("--sample-steal", type=Path, help=argparse.SUPPRESS)  # StealSampler's
     args = ap.parse_args(argv)
+    if args.sample_steal:
+        sample_steal(args.sample_steal)
+        return 0
     if args.in_process:
         periods = args.periods or [5, 2, 1]
         result = {
@@ -420,8 +567,10 @@ def main(argv: list[str] | None = None) -> int:
         "| send period | commanding held / asked | replies / expected "
         "| lost replies while commanding "
         "| latency p50 / p99 / max (µs) | daemon response p50 / p99 / max (µs), missed "
+        "| daemon woken late p99 / max (µs) | steal daemon / robot CPU (s) "
+        "| slowest late reply: cause "
         "| roll-outs | daemon ended by | load avg |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         rb, lat, t = r["robot"], r["robot"]["latency_us"], r["daemon"]["timing"]
@@ -432,6 +581,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{rb['expected_replies']} | {rb['missed_while_commanding']} | {lat['p50']:.0f} / "
             f"{lat['p99']:.0f} / {lat['max']:.0f} | {t['lateness_p50_us']:.0f} / "
             f"{t['lateness_p99_us']:.0f} / {t['lateness_max_us']:.0f}, {t['missed_deadlines']} "
+            f"| {t['wake_late_p99_us']:.0f} / {t['wake_late_max_us']:.0f} "
+            f"| {_steal_text(r['steal_s'])} | {_slowest_text(r['late_replies'])} "
             f"| {r['daemon']['completed']} | {r['daemon']['fault']} | "
             f"{r['loadavg_before'][0]:.1f} |"
         )

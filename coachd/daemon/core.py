@@ -344,7 +344,10 @@ class DaemonCore:
         else:
             drv.read(self.state)  # (1) robot-clocked drivers block here: the clock starts
             t0 = clock()  # when the packet is in (the robot's deadline is counted from it)
-        self._cycle_start_ns = t0
+        # robot-clocked: the robot's deadline runs from its datagram's arrival in the kernel
+        # (a driver that stamps it: FRI), which waking the daemon may have left well behind
+        arrived = t0 if self_clocked else getattr(drv, "arrival_ns", 0) or t0
+        self._cycle_start_ns = arrived
         self.time = self.state.t
         stamps[0] = clock()
 
@@ -409,14 +412,16 @@ class DaemonCore:
             self._abort = False
             self._finish_rollout(completed=False)
         work = clock() - t0
+        pacer = self.pacer
+        woke_late, gil_wait = pacer.woke_late_ns, pacer.gil_wait_ns
         if not self_clocked:  # robot-clocked: how long the robot waited, packet in → reply out
-            lateness = int(stamps[4] - t0) if stamps[4] else 0
+            lateness = int(stamps[4] - arrived) if stamps[4] else 0
+            # after the receive: the kernel woke the daemon late, then it waited for the GIL
+            woke_late = getattr(drv, "woke_late_ns", 0)
+            gil_wait = getattr(drv, "gil_wait_ns", 0)
         if self.executor.swaps != swaps:
             flags |= SWAPPED
-        pacer = self.pacer
-        self.stats.record(
-            lateness, work, t0, stamps, flags, pacer.woke_late_ns, pacer.gil_wait_ns, between
-        )
+        self.stats.record(lateness, work, t0, stamps, flags, woke_late, gil_wait, between)
         if self.stats.consecutive_misses >= self.config.max_consecutive_misses:
             self.gate.fault(
                 self.time,

@@ -4,8 +4,9 @@
 // pure-Python reference of exactly these two steps (fast_decode.py, command_template.py), and
 // tests hold the two to identical values and bytes.
 //
-// Real-time rules for read() and send(): no allocation, no lock, no Python object, one system
-// call (sendto). Every buffer is a numpy array handed over once at construction.
+// Real-time rules for read(), send() and receive(): no allocation, no lock, no Python object,
+// one system call (sendto, recvmsg). Every buffer is a numpy array handed over once at
+// construction.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/array.h>
@@ -14,6 +15,8 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
+#include <time.h>
 
 #include <array>
 #include <cerrno>
@@ -29,6 +32,7 @@ namespace nb = nanobind;
 using Vec = nb::ndarray<double, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using Bytes = nb::ndarray<uint8_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using U64Vec = nb::ndarray<uint64_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using I64Vec = nb::ndarray<int64_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
 namespace {
 
@@ -279,6 +283,66 @@ class CommandWriter {
   bool has_peer_ = false;
 };
 
+
+int64_t now_ns(clockid_t clock) {
+  timespec t;
+  clock_gettime(clock, &t);
+  return int64_t(t.tv_sec) * 1000000000 + t.tv_nsec;
+}
+
+// One datagram received into rx with recvmsg, with when it arrived: the kernel's receive
+// stamp (SO_TIMESTAMPNS on the socket; CLOCK_REALTIME), moved onto CLOCK_MONOTONIC (Python's
+// perf_counter_ns) by the two clocks read together right after the call. The stamps array:
+//   [0] recvmsg called, [1] the datagram arrived (0: no kernel stamp), [2] recvmsg returned,
+//   [3] the sender's IPv4 address (host order), [4] its port.
+// A datagram that arrived before the call waited for the caller (it was busy); one that
+// arrived after it waited for the kernel (or the hypervisor) to run the caller.
+class DatagramReceiver {
+ public:
+  DatagramReceiver(Bytes rx, I64Vec stamps) : rx_(rx), stamps_(stamps) {
+    if (stamps.shape(0) != 5) throw std::invalid_argument("DatagramReceiver: stamps holds 5");
+  }
+
+  // The bytes received, or -errno (-EAGAIN: SO_RCVTIMEO ran out; -EINTR: a signal). Runs
+  // without the GIL (the binding releases it), as Python's own socket calls do.
+  int receive(int fd) {
+    int64_t* s = stamps_.data();
+    iovec iov{rx_.data(), rx_.shape(0)};
+    msghdr msg{};
+    sockaddr_in from{};
+    msg.msg_name = &from;
+    msg.msg_namelen = sizeof from;
+    msg.msg_iov = &iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control_;
+    msg.msg_controllen = sizeof control_;
+    s[0] = now_ns(CLOCK_MONOTONIC);
+    ssize_t n = ::recvmsg(fd, &msg, 0);
+    int64_t real = now_ns(CLOCK_REALTIME), mono = now_ns(CLOCK_MONOTONIC);
+    if (n < 0) return -errno;
+    s[1] = 0;
+    s[2] = mono;
+    for (cmsghdr* c = CMSG_FIRSTHDR(&msg); c != nullptr; c = CMSG_NXTHDR(&msg, c)) {
+      if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS &&
+          c->cmsg_len >= CMSG_LEN(sizeof(timespec))) {
+        timespec k;
+        std::memcpy(&k, CMSG_DATA(c), sizeof k);
+        int64_t stamp = int64_t(k.tv_sec) * 1000000000 + k.tv_nsec;
+        int64_t arrived = mono - (real - stamp);
+        s[1] = arrived < mono ? arrived : mono;  // a clock step must not put it in the future
+      }
+    }
+    s[3] = from.sin_family == AF_INET ? int64_t(ntohl(from.sin_addr.s_addr)) : -1;
+    s[4] = from.sin_family == AF_INET ? int64_t(ntohs(from.sin_port)) : -1;
+    return int(n);
+  }
+
+ private:
+  Bytes rx_;
+  I64Vec stamps_;
+  alignas(cmsghdr) char control_[CMSG_SPACE(sizeof(timespec)) + 64];
+};
+
 }  // namespace
 
 NB_MODULE(_fri, m) {
@@ -300,6 +364,10 @@ NB_MODULE(_fri, m) {
       .def("clear", &MonitoringReader::clear)
       .def("__len__", &MonitoringReader::size)
       .def("read", &MonitoringReader::read, nb::arg("n"));
+  nb::class_<DatagramReceiver>(m, "DatagramReceiver")
+      .def(nb::init<Bytes, I64Vec>(), nb::arg("rx"), nb::arg("stamps"))
+      .def("receive", &DatagramReceiver::receive, nb::arg("fd"),
+           nb::call_guard<nb::gil_scoped_release>());
   nb::class_<CommandWriter>(m, "CommandWriter")
       .def(nb::init<Bytes, Vec, int, bool>(), nb::arg("tx"), nb::arg("joints"),
            nb::arg("n_joints"), nb::arg("framed"))

@@ -27,6 +27,7 @@ the same two steps. Tests hold both to the same values and bytes.
 
 from __future__ import annotations
 
+import errno
 import logging
 import math
 import os
@@ -64,6 +65,11 @@ SO_BUSY_POLL = getattr(socket, "SO_BUSY_POLL", 46)  # Linux; not exported by eve
 SOCKET_PRIORITY = 6  # the highest SO_PRIORITY without CAP_NET_ADMIN: first in our queues
 DSCP_EF = 0xB8  # IP_TOS "expedited forwarding": switches that honour DSCP send it first
 _TIMEVAL = struct.Struct("@ll")
+_TIMESPEC = struct.Struct("@qq")
+# the kernel's receive time stamp of each datagram (Linux SO_TIMESTAMPNS = SCM_TIMESTAMPNS)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
+_ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+LATE_LOG = 4096  # replies later than one send period kept (the first ones; counted beyond)
 log = logging.getLogger(__name__)
 
 
@@ -103,6 +109,17 @@ def tune_socket(sock: socket.socket, busy_poll_us: int = 0) -> list[str]:
     return notes
 
 
+def _arrival(ancillary: list[tuple[int, int, bytes]], returned_ns: int) -> int:
+    """When the datagram arrived on perf_counter_ns's clock (the kernel stamps it with the
+    real-time clock); 0 without a stamp."""
+    real = time.time_ns()
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS:
+            sec, nsec = _TIMESPEC.unpack_from(payload)
+            return min(returned_ns, returned_ns - (real - (sec * 1_000_000_000 + nsec)))
+    return 0
+
+
 class FriDriver(Driver):
     name = "kuka_fri"
     clocking = Clocking.ROBOT
@@ -134,6 +151,9 @@ class FriDriver(Driver):
         self._decoder = MonitoringDecoder(n_joints, self.version, compiled=codec == "compiled")
         self._template = CommandTemplate(n_joints, self.version)
         self._writer = None  # the compiled encoder and sender (codec "compiled")
+        self._receiver = None  # ... and receiver (recvmsg with the kernel's stamp)
+        # the compiled receiver's stamps: called, arrived, returned (ns), sender's IPv4, port
+        self._stamps = np.zeros(5, dtype=np.int64)
         if codec == "compiled":
             from coachd_native import _fri
 
@@ -142,6 +162,9 @@ class FriDriver(Driver):
             self._writer = _fri.CommandWriter(
                 self._tx, self._tx_joints, n_joints, self.version.framed
             )
+            self._receiver = _fri.DatagramReceiver(
+                np.frombuffer(self._decoder.rx, dtype=np.uint8), self._stamps
+            )
         self._fd = -1
         self._checked_period: int | None = -1  # the send period last checked (-1: none yet)
         self.busy_poll_us = int(busy_poll_us)
@@ -149,6 +172,7 @@ class FriDriver(Driver):
         self._wait = -1.0  # the receive timeout now set on the socket (SO_RCVTIMEO), s
         self._robot_host, self._robot_port = parse_robot_address(robot)
         self._peer: tuple[str, int] | None = None  # where the robot sends from; replies go there
+        self._peer_key = (-1, -1)  # ... as the compiled receiver reports it (IPv4 int, port)
         self._sock: socket.socket | None = None
         self._pending: Command | None = None
         self._prev_q = np.zeros(n_joints)
@@ -156,14 +180,33 @@ class FriDriver(Driver):
         self._have_prev = False
         self._t0 = 0.0
         self._rx = self._decoder.rx  # datagrams are received straight into the decoder's buffer
+        self._rx_buffers = [self._rx]
         self._connecting = False
         self._silent = False  # the last read timed out: the robot is gone (for now)
         self._reported: set[FaultKind] = set()
         self.foreign = 0  # datagrams from another address than the robot's, ignored
         self.rejected = 0  # undecodable datagrams from the robot's address
         self.sent = 0  # replies sent
-        self.rx_ns = 0  # perf_counter_ns when the last monitoring message was received
+        # When the last monitoring message arrived and was read, on perf_counter_ns's clock
+        # (CLOCK_MONOTONIC): the receive was called (called_ns), the datagram arrived (the
+        # kernel's stamp: arrival_ns; called_ns if the system gives none), the receive
+        # returned (returned_ns), the driver ran again (rx_ns: after the GIL, in Python).
+        # A datagram that arrived before the call waited for the daemon (busy with the cycle
+        # before); after it, for the kernel or the hypervisor to run the daemon.
+        self.called_ns = 0
+        self.arrival_ns = 0
+        self.returned_ns = 0
+        self.rx_ns = 0
+        self.woke_late_ns = 0  # returned − max(arrival, called): the wake-up, for the timing
+        self.gil_wait_ns = 0  # rx − returned
         self.tx_ns = 0  # ... and when its reply was sent
+        self._period_ns = round(period * 1e9)
+        # replies sent a send period or more after their message arrived: the robot's
+        # sequence, arrival, called, returned, rx and tx stamps (the first LATE_LOG of them)
+        self.late_log = np.zeros((LATE_LOG, 6), dtype=np.int64)
+        self.late_replies = 0
+        self._reply_arrival = 0  # the pending reply's message: arrival, robot's sequence
+        self._reply_robot_seq = 0
         # the driver's own share of a commanding cycle: read ended, write began
         self.read_end_ns = 0
         self.write_ns = 0
@@ -201,6 +244,12 @@ class FriDriver(Driver):
                 f"kuka_fri: cannot listen on {self.bind}:{self.port}: {exc}"
             ) from None
         self._tune(sock)
+        try:  # the kernel stamps each datagram's arrival: a late reply is told by cause
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError as exc:
+            note = f"kuka_fri: socket option SO_TIMESTAMPNS not set: {exc.strerror}"
+            self.socket_notes.append(note)
+            log.warning(note)
         self._sock = sock
         self._fd = sock.fileno()
         self._wait = -1.0
@@ -253,6 +302,8 @@ class FriDriver(Driver):
         self.session.stop_commanding()
 
     def _on_shutdown(self) -> None:
+        if self.late_replies:
+            log.warning("%s", self.late_summary())
         if self._sock is not None:
             self._sock.close()
             self._sock = None
@@ -289,21 +340,48 @@ class FriDriver(Driver):
         foreign, rejected = self.foreign, self.rejected
         session = self.session
         decode = self._decoder.decode_received
+        receiver = self._receiver
         remaining = wait
         while True:
-            try:
-                if remaining <= 0:
-                    raise TimeoutError
-                self._set_wait(remaining)
-                n, addr = sock.recvfrom_into(self._rx)
-            except (TimeoutError, BlockingIOError):  # SO_RCVTIMEO ran out (EAGAIN)
+            if remaining <= 0:
                 self._timed_out(wait, first, self.foreign - foreign, self.rejected - rejected)
                 return
-            self.rx_ns = time.perf_counter_ns()
+            self._set_wait(remaining)
+            if receiver is not None:
+                n = receiver.receive(self._fd)  # recvmsg without the GIL
+                self.rx_ns = time.perf_counter_ns()
+                if n < 0:
+                    if n == -errno.EINTR:  # a signal: its handler has run; wait on
+                        remaining = deadline - time.monotonic()
+                        continue
+                    if n == -errno.EAGAIN:  # SO_RCVTIMEO ran out
+                        self._timed_out(
+                            wait, first, self.foreign - foreign, self.rejected - rejected
+                        )
+                        return
+                    raise OSError(-n, os.strerror(-n))
+                called, arrived, returned, host, port = self._stamps.tolist()
+                if (host, port) == self._peer_key:
+                    addr = self._peer
+                else:  # not the pinned robot's (or none pinned yet): the slow path
+                    addr = (socket.inet_ntoa(host.to_bytes(4, "big")), port)
+            else:
+                called = time.perf_counter_ns()
+                try:
+                    n, ancillary, _, addr = sock.recvmsg_into(self._rx_buffers, _ANCILLARY)
+                except (TimeoutError, BlockingIOError):  # SO_RCVTIMEO ran out (EAGAIN)
+                    self._timed_out(wait, first, self.foreign - foreign, self.rejected - rejected)
+                    return
+                returned = self.rx_ns = time.perf_counter_ns()
+                arrived = _arrival(ancillary, returned)
             if addr != self._peer and not self._from_robot(addr):
                 self.foreign += 1
                 remaining = deadline - time.monotonic()  # the wait is for the robot's message
                 continue
+            self.called_ns, self.returned_ns = called, returned
+            self.arrival_ns = arrived = arrived or returned  # no stamp: no wake-up measured
+            self.woke_late_ns = returned - (arrived if arrived > called else called)
+            self.gil_wait_ns = self.rx_ns - returned
             try:
                 msg = decode(n)
             except FriDecodeError as exc:
@@ -324,6 +402,10 @@ class FriDriver(Driver):
             self._silent = False
             if addr != self._peer:  # unconfigured: the first valid sender is the robot now
                 self._peer = addr
+                self._peer_key = (
+                    int.from_bytes(socket.inet_aton(addr[0]), "big"),
+                    addr[1],
+                )
                 if self._writer is not None:
                     self._writer.set_peer(addr[0], addr[1])
             self.health.lost_packets = session.lost_packets
@@ -332,6 +414,8 @@ class FriDriver(Driver):
             if session.send_period_ms != self._checked_period:  # once per value (and re-arm)
                 self._check_period()
             reply = session.reply()  # after the faults: a fault's reply already brakes
+            self._reply_arrival = self.arrival_ns
+            self._reply_robot_seq = session.last_sequence
             if reply is not None:
                 if self.lifecycle is Lifecycle.ACTIVE:
                     self._pending = reply  # write() fills in this cycle's command
@@ -409,8 +493,40 @@ class FriDriver(Driver):
             except OSError as exc:  # e.g. the network is down: the robot will miss this reply
                 self._fault(FaultKind.CONNECTION_LOST, f"cannot send to {self._peer}: {exc}")
                 return
-        self.tx_ns = time.perf_counter_ns()
+        tx = self.tx_ns = time.perf_counter_ns()
         self.sent += 1
+        if tx - self._reply_arrival >= self._period_ns:  # late by the robot's deadline
+            k = self.late_replies
+            self.late_replies = k + 1
+            if k < LATE_LOG:
+                row = self.late_log[k]
+                row[0] = self._reply_robot_seq
+                row[1] = self._reply_arrival
+                row[2] = self.called_ns
+                row[3] = self.returned_ns
+                row[4] = self.rx_ns
+                row[5] = tx
+
+    def late_summary(self, slowest: int = 10) -> str:
+        """The replies sent a send period or more after their message arrived, the slowest
+        ``slowest`` of them split by cause (outside real time: at shutdown, in benchmarks)."""
+        n = min(self.late_replies, LATE_LOG)
+        rows = self.late_log[:n]
+        order = np.argsort(rows[:, 1] - rows[:, 5])[:slowest]  # the largest arrival → sent
+        parts = []
+        for seq, arrived, called, returned, rx, tx in rows[order].tolist():
+            woken = max(arrived, called)
+            parts.append(
+                f"message {seq}: {(tx - arrived) / 1e3:.0f} µs = "
+                f"{max(0, called - arrived) / 1e3:.0f} queued behind the daemon's work + "
+                f"{(returned - woken) / 1e3:.0f} woken late + {(rx - returned) / 1e3:.0f} GIL + "
+                f"{(tx - rx) / 1e3:.0f} cycle"
+            )
+        return (
+            f"kuka_fri: {self.late_replies} replies a send period "
+            f"({self._period_ns / 1e6:g} ms) or more after their message arrived; the slowest: "
+            + "; ".join(parts)
+        )
 
     def _flush(self) -> None:
         reply, self._pending = self._pending, None

@@ -168,6 +168,11 @@ class Report:
     # clock would (the counter and the time stamp move on; never sent back to back later)
     skipped_ticks: int = 0
     ended_by: str | None = None  # why the robot ended commanding early (quality, safety)
+    # replies that arrived a send period or more after their message was sent: (message's
+    # sequence, latency µs, sent at on CLOCK_MONOTONIC s), the first 1000 — so a benchmark
+    # can find each one in the client's own record (by sequence) and the host's (by time)
+    late_replies: list[tuple[int, float, float]] = field(default_factory=list)
+    late_reply_count: int = 0
 
     def summary(self) -> dict:
         lat = np.array(self.latencies_us) if self.latencies_us else np.array([np.nan])
@@ -197,6 +202,8 @@ class Report:
             "late_sends": self.late_sends,
             "skipped_ticks": self.skipped_ticks,
             "ended_by": self.ended_by,
+            "late_replies": self.late_replies,
+            "late_reply_count": self.late_reply_count,
         }
 
 
@@ -463,6 +470,10 @@ class FriRobotEmulator:
         self.client_seq = cmd.sequence
         latency = received - sent
         self.report.latencies_us.append(latency * 1e6)
+        if latency >= self.period:
+            self.report.late_reply_count += 1
+            if len(self.report.late_replies) < 1000:
+                self.report.late_replies.append((cmd.reflected, latency * 1e6, sent))
         for k, (seq, _) in enumerate(self._awaiting):
             if seq == cmd.reflected:
                 del self._awaiting[k]
