@@ -18,7 +18,7 @@ Writes ``results.json`` and ``table.md`` to ``--out`` (default
 ``bench/results/fri``).
 
 ``--in-process`` runs the daemon core in this process against the emulator
-and measures inside the client: datagram received (``recvfrom`` returned) →
+and measures inside the client: datagram received (``recvmsg`` returned) →
 reply sent (``sendto`` returned), and → ``sendto`` called, per message,
 split by whether the driver was commanding (the reply waits for the whole
 control cycle: decode, executor, Ruckig, gate, encode) or not (answered on
@@ -26,6 +26,15 @@ receipt), and per stage (``STAGES``); for each send period with the
 compiled codec and with the pure-Python one (``--codec``), in one run; plus
 the decoding cost alone, of the compiled and the Python cycle decoder and of
 the full one. Writes ``in_process.json``.
+
+Where a late reply came from: the driver stamps each datagram with the
+kernel's arrival time (SO_TIMESTAMPNS) and splits its own share — queued
+behind the daemon's earlier work, woken late by the kernel (or the
+hypervisor), the GIL, its cycle; the robot reports each reply it got a send
+period or more after sending (by sequence and time); a sampler reads each
+CPU's steal time (``/proc/stat``, in 10 ms ticks) meanwhile. Both modes join
+the three for the slowest late replies (``late_replies``, and the table's
+"slowest late reply" column).
 """
 
 from __future__ import annotations
@@ -101,37 +110,25 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-STEAL_SAMPLE_S = 0.05  # the steal sampler's period (/proc/stat counts in 10 ms ticks)
-
-
-def sample_steal(out: Path) -> None:
-    """Sample each CPU's steal time (/proc/stat: the hypervisor ran something else while
-    this VM's virtual CPU was ready) every ``STEAL_SAMPLE_S`` until SIGTERM, then write
-    ``{"tick_s", "samples": [[monotonic s, steal ticks of cpu0, cpu1, …], …]}`` to ``out``."""
-    tick = 1.0 / os.sysconf("SC_CLK_TCK")
-    samples: list[list[float]] = []
-    stop = []
-    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
-    while not stop:
-        with open("/proc/stat") as f:
-            cpus = [line.split() for line in f if line.startswith("cpu") and line[3] != " "]
-        samples.append([time.monotonic(), *(int(c[8]) for c in cpus)])
-        time.sleep(STEAL_SAMPLE_S)
-    out.write_text(json.dumps({"tick_s": tick, "samples": samples}))
+STEAL_SAMPLER = Path(__file__).resolve().parent / "steal_sampler.py"
 
 
 class StealSampler:
-    """:func:`sample_steal` in a process of its own (niced: it must not be what it measures)."""
+    """bench/steal_sampler.py in a process of its own, niced (it must not be what it
+    measures), every 50 ms: each CPU's steal time (/proc/stat counts it in 10 ms ticks)."""
 
     def __init__(self, out: Path):
         self.out = out
         self.proc = subprocess.Popen(
-            ["nice", "-n", "10", sys.executable, __file__, "--sample-steal", str(out)]
+            ["nice", "-n", "10", sys.executable, "-I", str(STEAL_SAMPLER), str(out)]
         )
+        time.sleep(0.2)  # its handler for SIGTERM is set (the standard library only)
 
     def stop(self) -> dict:
         self.proc.send_signal(signal.SIGTERM)
         self.proc.wait(timeout=10)
+        if not self.out.exists():
+            return {"tick_s": 0.01, "samples": []}
         data = json.loads(self.out.read_text())
         self.out.unlink()
         return data
@@ -347,15 +344,39 @@ def decode_cost(repeats: int = 20_000) -> dict[str, dict[str, float]]:
 
 
 STAGES = (  # the commanding cycle, in order: (name, from stamp, to stamp) of FriDriver
-    ("decode", "rx_ns", "decoded_ns"),  # recvfrom returned → the message decoded
-    ("session", "decoded_ns", "read_end_ns"),  # sequence, state, faults, reply, joint state
+    # the datagram in the kernel, the daemon waiting (ready: the later of arrival and the
+    # receive call) → recvmsg returned: the kernel (or the hypervisor) woke the daemon
+    ("woken_late", "ready_ns", "returned_ns"),
+    # → the compiled steady step done: decode, sequence, state, reply, joint state in C++,
+    # without the GIL (codec "compiled", a steady message; else 0)
+    ("compiled_step", "returned_ns", "stepped_ns"),
+    ("gil", "stepped_ns", "rx_ns"),  # → Python running again (the GIL taken back)
+    ("decode", "rx_ns", "decoded_ns"),  # → the message decoded in Python (else 0)
+    ("session", "decoded_ns", "read_end_ns"),  # the Python session (or its bookkeeping)
     ("core", "read_end_ns", "write_ns"),  # the daemon's cycle between read() and write()
     ("command", "write_ns", "send_ns"),  # the command into the reply
     ("encode_send", "send_ns", "tx_ns"),  # encode + sendto (on loopback: + the robot's receive)
 )
+RECEIVED = "returned_ns"  # "receive → reply" runs from recvmsg returning to sendto returning
 
 
-def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
+def _late_from_driver(drv) -> dict[int, dict[str, float]]:
+    """The driver's own record of its late replies (FriDriver.late_log), as the daemon's log
+    line gives them (:func:`parse_late_replies`), µs."""
+    out = {}
+    for seq, arrived, called, returned, rx, tx in drv.late_log[: drv.late_replies].tolist():
+        ready = max(arrived, called)
+        out[seq] = {
+            "arrival_to_sent_us": round((tx - arrived) / 1e3),
+            "queued": round(max(0, called - arrived) / 1e3),
+            "woken_late": round((returned - ready) / 1e3),
+            "gil": round((rx - returned) / 1e3),
+            "cycle": round((tx - rx) / 1e3),
+        }
+    return out
+
+
+def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None) -> dict:
     """Receive → reply inside the client, the daemon core running roll-outs back to back."""
     from coachd.daemon.core import Phase
     from coachd.daemon.setup import build_core, daemon_setup
@@ -387,11 +408,16 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
     )
     capacity = int((seconds + 5) * 1000 / period_ms)
     latency = np.zeros(capacity, dtype=np.int64)
+    from_arrival = np.zeros(capacity, dtype=np.int64)  # the kernel's arrival → sendto returned
+    queued = np.zeros(capacity, dtype=np.int64)  # arrived while the daemon was still busy
     driver_part = np.zeros(capacity, dtype=np.int64)  # decode + session + encode + send
     stages = np.zeros((len(STAGES), capacity), dtype=np.int64)
     commanding = np.zeros(capacity, dtype=bool)
     n = 0
     core.config = replace(core.config, realtime_priority=70)
+    out_dir = OUT if out is None else out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steal = StealSampler(out_dir / f"steal_in_process_{period_ms}ms_{codec}.json")
     try:
         core.start()
         while n < capacity and core.phase is not Phase.FAULT:
@@ -399,10 +425,14 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
             sent = drv.sent
             core.cycle()
             if drv.sent > sent:  # this message's reply went out
-                latency[n] = drv.tx_ns - drv.rx_ns
+                latency[n] = drv.tx_ns - drv.returned_ns
+                from_arrival[n] = drv.tx_ns - drv.arrival_ns
+                queued[n] = max(0, drv.called_ns - drv.arrival_ns)
                 commanding[n] = active and drv.lifecycle is Lifecycle.ACTIVE
                 if commanding[n]:  # the cycle between read and write is the core's
-                    driver_part[n] = (drv.read_end_ns - drv.rx_ns) + (drv.tx_ns - drv.write_ns)
+                    driver_part[n] = (drv.read_end_ns - drv.returned_ns) + (
+                        drv.tx_ns - drv.write_ns
+                    )
                     for k, (_, start, stop) in enumerate(STAGES):
                         stages[k, n] = getattr(drv, stop) - getattr(drv, start)
                 n += 1
@@ -417,18 +447,24 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
         # wait out its script; on SIGTERM it reports as usual
         if emu.poll() is None:
             emu.send_signal(signal.SIGTERM)
-        out, err = emu.communicate(timeout=60)
+        out_text, err = emu.communicate(timeout=60)
+        stolen = steal.stop()
         os.sched_setaffinity(0, affinity)
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {err.strip()[-500:]}")
-    robot = json.loads(out)
+    robot = json.loads(out_text)
     states = robot["states"]
+    cpus = {"robot": _cpus()[0], "client": client_cpu}
+    daemon_late = _late_from_driver(drv)
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
         "commanding_held_s": round(_time_in(states, "COMMANDING_ACTIVE", states[-1][0]), 3),
         "receive_to_reply_commanding": _percentiles(latency[:n][commanding[:n]]),
         "receive_to_reply_not_commanding": _percentiles(latency[:n][~commanding[:n]]),
+        "arrival_to_reply_commanding": _percentiles(from_arrival[:n][commanding[:n]]),
+        "queued_commanding": _percentiles(queued[:n][commanding[:n]]),
+        "steady_messages": drv.steady,
         "driver_part_commanding": _percentiles(driver_part[:n][commanding[:n]]),
         # receive → sendto called: the reply handed to the kernel, before loopback delivers it
         "receive_to_send_call_commanding": _percentiles(
@@ -439,7 +475,9 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
             for k, (name, _, _) in enumerate(STAGES)
         },
         "codec": codec,
-        "cpus": {"robot": _cpus()[0], "client": client_cpu},
+        "cpus": cpus,
+        "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
+        "late_replies": attribute(robot["late_replies"], daemon_late, stolen, cpus),
         "cycle_kernel": core.config.kernel,  # compiled: issue 15's one call; reference: Python
         "rollouts": core.rollouts,
         "robot_missed_replies": robot["missed_replies"],
@@ -476,22 +514,24 @@ def in_process_table(runs: list[dict]) -> str:
     def pair(d: dict) -> str:
         return f"{d['p50_us']:.0f} / {d['p99_us']:.0f}" if d.get("n") else "—"
 
+    names = [name for name, _, _ in STAGES]
     lines = [
-        "| period | codec | receive → reply p50 / p99 (µs) | → sendto called | driver part "
-        "| decode | session | core | command | encode+send | held / asked (s) | ended early by "
-        "| load |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| period | codec | receive → reply p50 / p99 (µs) | arrival → reply | → sendto called "
+        "| driver part | "
+        + " | ".join(n.replace("_", " ") for n in names)
+        + " | held / asked (s) | slowest late reply | ended early by | load |",
+        "| --- " * (len(names) + 10) + "|",
     ]
     for r in runs:
         st = r["stages_commanding"]
         lines.append(
             f"| {r['send_period_ms']} ms | {r['codec']} | {pair(r['receive_to_reply_commanding'])} "
+            f"| {pair(r['arrival_to_reply_commanding'])} "
             f"| {pair(r['receive_to_send_call_commanding'])} "
             f"| {pair(r['driver_part_commanding'])} | "
-            + " | ".join(
-                pair(st[k]) for k in ("decode", "session", "core", "command", "encode_send")
-            )
+            + " | ".join(pair(st[k]) for k in names)
             + f" | {r['commanding_held_s']:.1f} / {r['commanding_s']:.0f} "
+            f"| {_slowest_text(r['late_replies'])} "
             f"| {_ended_early_by(r)} | {r['load_average'][0]:.1f} |"
         )
     return "\n".join(lines)
@@ -542,16 +582,12 @@ def main(argv: list[str] | None = None) -> int:
         default=["compiled", "python"],
         help="with --in-process: the driver's codec(s), compared in one run",
     )
-    ap.add_argument("--sample-steal", type=Path, help=argparse.SUPPRESS)  # StealSampler's
     args = ap.parse_args(argv)
-    if args.sample_steal:
-        sample_steal(args.sample_steal)
-        return 0
     if args.in_process:
         periods = args.periods or [5, 2, 1]
         result = {
             "decode": decode_cost(),
-            "runs": [in_process(p, args.seconds, c) for p in periods for c in args.codec],
+            "runs": [in_process(p, args.seconds, c, args.out) for p in periods for c in args.codec],
         }
         args.out.mkdir(parents=True, exist_ok=True)
         name = (

@@ -568,11 +568,14 @@ def run_daemon_over_fri(popen, faults=(), active=1.6, period_ms=5):
     from dataclasses import replace
 
     from coachd.daemon.core import Phase
-    from coachd.daemon.setup import daemon_setup
+    from coachd.daemon.setup import daemon_setup, with_loop
     from tests.daemon_helpers import core_with_records
 
     port = free_udp_port()
-    setup = daemon_setup("iiwa-fri", rate=1000 / period_ms)
+    # a loaded 2-core machine wakes an unprivileged loop late, several periods in a row
+    # (the robot-clocked lateness counts from the datagram's arrival): these tests are
+    # about the protocol and the faults, not the loop's timing (bench/fri_latency.py)
+    setup = with_loop(daemon_setup("iiwa-fri", rate=1000 / period_ms), max_consecutive_misses=100)
     setup = replace(setup, driver_params=EMULATED_ROBOT | {"port": port})
     core, records = core_with_records(setup)
     # the robot opens FRI in MONITORING_WAIT and expects a reply to its first message:
@@ -699,7 +702,12 @@ def test_daemon_ends_promptly_when_the_robot_goes_silent_while_commanding(popen)
     emu = start_emulator(popen, port, active=3.0, faults=("drop@1.2+60",))
     loaded = load_profile(
         "iiwa-fri",
-        ["driver.bind=127.0.0.1", f"driver.port={port}", "driver.connect_timeout=60"],
+        [
+            "driver.bind=127.0.0.1",
+            f"driver.port={port}",
+            "driver.connect_timeout=60",
+            "loop.max_consecutive_misses=100",  # about the exit, not the loop's timing
+        ],
     )
     try:
         result = run_daemon(loaded, mode="repeat", bus=None)
@@ -1051,7 +1059,9 @@ def test_the_per_datagram_path_keeps_no_memory(codec):
     finally:
         drv.shutdown()
         robot.close()
-    assert drv._decoder.fast > 1700 and drv.sent >= 1799
+    # the steady state: by a kept layout in Python, or whole in the compiled SessionStep
+    taken = drv.steady if codec == "compiled" else drv._decoder.fast
+    assert taken > 1700 and drv.sent >= 1799
     grown = sum(d.size_diff for d in after.compare_to(before, "lineno"))
     assert grown <= 0, after.compare_to(before, "lineno")[:5]
     assert peak < 4096, peak
@@ -1121,3 +1131,122 @@ def test_a_stalled_robot_skips_its_missed_ticks_and_keeps_commanding(popen):
     bursts = sum(1 for a, b in itertools.pairwise(after) if b[0] - a[0] < period / 5)
     assert bursts <= 2, [round((b[0] - a[0]) * 1e3, 2) for a, b in itertools.pairwise(after)]
     assert rep["skipped_ticks"] >= 8
+
+
+# one robot cycle of the agreement test: what comes before the genuine message (nothing, a
+# duplicate, an older one, one far ahead), its counter step, the session's state and
+# quality, the receive multiplier, and what the loop does (arm, disarm, re-arm after a fault)
+AGREEMENT_STEP = st.tuples(
+    st.sampled_from(["none"] * 6 + ["duplicate", "older", "far_ahead"]),
+    st.sampled_from([1] * 8 + [2, 3]),
+    st.sampled_from(
+        [SessionState.COMMANDING_ACTIVE] * 12
+        + [SessionState.MONITORING_READY, SessionState.COMMANDING_WAIT, SessionState.IDLE]
+    ),
+    st.sampled_from([Quality.EXCELLENT] * 10 + [Quality.GOOD, Quality.FAIR]),
+    st.sampled_from([1] * 10 + [2, 3]),
+    st.sampled_from(["none"] * 8 + ["arm", "disarm", "rearm"]),
+)
+
+
+def run_agreement(codec: str, steps: list, joints: np.ndarray) -> tuple[list, int]:
+    """Drive one driver through ``steps`` over a real socket; everything it shows per cycle
+    (the reply datagrams, counters, the joint state, faults, lifecycle and braking), and how
+    many messages the compiled steady state took."""
+    port = free_udp_port()
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.bind(("127.0.0.1", 0))
+    target = ("127.0.0.1", port)
+    drv = FriDriver(7, 0.005, bind="127.0.0.1", port=port, codec=codec, timeout_periods=40)
+    drv.limit_motion(IIWA_SPEED, 10.0, 200.0)
+    state = JointState.zeros(7)
+    seq, seen = 0, []
+
+    def message(k, i, state_, quality, multiplier):
+        commanding = state_ in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE)
+        return robot_message(
+            k,
+            (k // 200, (k % 200) * 5_000_000),  # the stamp's varint changes length now and then
+            V1,
+            state=state_,
+            quality=quality,
+            receive_multiplier=multiplier,
+            measured_q=joints[i % len(joints)],
+            ipo_q=np.full(7, 0.3) + 1e-3 * i if commanding else None,
+        )
+
+    try:
+        configure_against(drv, robot, message(0, 0, SessionState.MONITORING_WAIT, Quality.GOOD, 1))
+        for i, (noise, gap, state_, quality, multiplier, action) in enumerate(steps):
+            if action == "arm" and drv.lifecycle is Lifecycle.INACTIVE:
+                with contextlib.suppress(Exception):  # refused: not ACTIVE, braking, faults
+                    drv.activate()
+            elif action == "disarm":
+                drv.deactivate()
+            elif action == "rearm":
+                drv.clear_faults()
+            previous = seq
+            seq += gap
+            if noise == "duplicate":
+                robot.sendto(message(previous, i, state_, quality, multiplier), target)
+            elif noise == "older":
+                robot.sendto(message(previous - 5, i, state_, quality, multiplier), target)
+            elif noise == "far_ahead":
+                robot.sendto(message(previous + (1 << 20), i, state_, quality, multiplier), target)
+            robot.sendto(message(seq, i, state_, quality, multiplier), target)
+            drv.read(state)
+            if drv.lifecycle is Lifecycle.ACTIVE:
+                drv.write(state.q + 1e-4 * np.sin(i))  # a small move, within the limits
+            else:
+                drv.advance()
+            s = drv.session
+            seen.append(
+                (
+                    i,
+                    s.last_sequence,
+                    s.lost_packets,
+                    s.received,
+                    s.replies,
+                    s.duplicates,
+                    s.stale,
+                    s.out_of_window,
+                    drv.sent,
+                    state.q.tolist(),
+                    state.qd.tolist(),
+                    state.t,
+                    [(f.kind, f.message) for f in drv.health.faults],
+                    drv.lifecycle,
+                    drv.braking,
+                )
+            )
+        time.sleep(0.05)
+        seen.append(drain(robot))  # every reply, in order
+    finally:
+        drv.shutdown()
+        robot.close()
+    return seen, drv.steady
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    steps=st.lists(AGREEMENT_STEP, min_size=20, max_size=80),
+    joints=st.lists(
+        st.lists(st.floats(-2.9, 2.9, allow_nan=False), min_size=7, max_size=7).map(np.array),
+        min_size=1,
+        max_size=4,
+    ),
+)
+def test_the_compiled_steady_state_answers_exactly_as_the_python_session(steps, joints):
+    """The compiled cycle (SessionStep: the steady state in C++) and the pure-Python session
+    on the same datagrams: the same reply bytes, counters, joint states, faults, lifecycle
+    and braking, every cycle — through state changes, lost and duplicate messages, forged
+    counters, receive multipliers, arming, disarming (braking) and faults."""
+    # first a steady stretch, monitoring and then commanding, so every example has one
+    calm = ("none", 1, SessionState.COMMANDING_ACTIVE, Quality.EXCELLENT, 1, "none")
+    arm = (*calm[:-1], "arm")
+    steps = [calm] * 6 + [arm] + [calm] * 6 + steps
+    compiled, steady = run_agreement("compiled", steps, joints)
+    python, none = run_agreement("python", steps, joints)
+    for c, p in zip(compiled, python, strict=True):
+        assert c == p, (c, p)
+    assert none == 0 and steady > 0  # the compiled run took the steady state in C++

@@ -344,10 +344,7 @@ class DaemonCore:
         else:
             drv.read(self.state)  # (1) robot-clocked drivers block here: the clock starts
             t0 = clock()  # when the packet is in (the robot's deadline is counted from it)
-        # robot-clocked: the robot's deadline runs from its datagram's arrival in the kernel
-        # (a driver that stamps it: FRI), which waking the daemon may have left well behind
-        arrived = t0 if self_clocked else getattr(drv, "arrival_ns", 0) or t0
-        self._cycle_start_ns = arrived
+        self._cycle_start_ns = t0
         self.time = self.state.t
         stamps[0] = clock()
 
@@ -394,13 +391,13 @@ class DaemonCore:
             in_fault = phase is Phase.FAULT
             # (3)–(5): interpolate, Ruckig, the safety gate, the clamp — one call
             r = self.numeric.step(mode, self.time, plan_time, self._stopping, in_fault)
-            if executing:
-                self.executor.reached(self.numeric.sample)
             if (r & FILTER_ERROR or (r >> VERDICT_SHIFT) & 3 == 2) and not in_fault:
                 self._enter_fault()  # the kernel already replaced the refused step by a stop
-            finished = bool(r & FINISHED)
-            drv.write(self.command)  # (6)
+            drv.write(self.command)  # (6): the robot-clocked reply goes out here
             stamps[4] = clock()
+            if executing:  # bookkeeping, after the reply
+                self.executor.reached(self.numeric.sample)
+            finished = bool(r & FINISHED)
             if phase in (Phase.EXECUTING, Phase.SETTLING):
                 self._record_due(lateness)  # (7)
             self._advance(finished)
@@ -415,7 +412,13 @@ class DaemonCore:
         pacer = self.pacer
         woke_late, gil_wait = pacer.woke_late_ns, pacer.gil_wait_ns
         if not self_clocked:  # robot-clocked: how long the robot waited, packet in → reply out
-            lateness = int(stamps[4] - arrived) if stamps[4] else 0
+            # from when its datagram was there for a waiting daemon (a driver that has the
+            # kernel's arrival stamp: FRI), which waking the daemon may have left well behind;
+            # one queued behind the cycle before counts from the read (that cycle's overrun
+            # is its own miss, counted once). Read after the reply: the driver stamps then.
+            ready = getattr(drv, "ready_ns", 0) or t0
+            self._cycle_start_ns = ready  # the robot's next datagram: one period after
+            lateness = int(stamps[4] - ready) if stamps[4] else 0
             # after the receive: the kernel woke the daemon late, then it waited for the GIL
             woke_late = getattr(drv, "woke_late_ns", 0)
             gil_wait = getattr(drv, "gil_wait_ns", 0)

@@ -170,10 +170,16 @@ class MonitoringReader {
       c[3] = l.nsec[0] >= 0 ? varint_at(p, l.nsec[0], l.nsec[1]) : 0;
       if (l.measured >= 0) std::memcpy(measured_.data(), tmp, sizeof(double) * n_);
       if (l.ipo >= 0) std::memcpy(ipo_.data(), tmp + n_, sizeof(double) * n_);
+      last_has_stamp_ = l.sec[0] >= 0;
+      last_has_ipo_ = l.ipo >= 0;
       return l.id;
     }
     return kNoLayout;
   }
+
+  // what the layout of the last successful read() carried
+  bool last_has_stamp() const { return last_has_stamp_; }
+  bool last_has_ipo() const { return last_has_ipo_; }
 
  private:
   static bool fits(const Layout& l, const uint8_t* p) {
@@ -199,6 +205,7 @@ class MonitoringReader {
   int n_;
   bool framed_;
   mutable std::vector<double> scratch_;
+  mutable bool last_has_stamp_ = false, last_has_ipo_ = false;
   std::vector<Layout> layouts_;
 };
 
@@ -214,6 +221,8 @@ class CommandWriter {
     if (tx.shape(0) < size_t(max_length())) throw std::invalid_argument("CommandWriter: tx too small");
     std::memset(&peer_, 0, sizeof peer_);
   }
+
+  double* joints() { return joints_.data(); }
 
   int max_length() const { return (framed_ ? 8 : 0) + 2 + 1 + 5 + 2 * 6 + data_len_; }
 
@@ -337,11 +346,15 @@ class DatagramReceiver {
     return int(n);
   }
 
+  const int64_t* stamps() const { return stamps_.data(); }
+
  private:
   Bytes rx_;
   I64Vec stamps_;
   alignas(cmsghdr) char control_[CMSG_SPACE(sizeof(timespec)) + 64];
 };
+
+#include "fri_session.hpp"
 
 }  // namespace
 
@@ -368,6 +381,28 @@ NB_MODULE(_fri, m) {
       .def(nb::init<Bytes, I64Vec>(), nb::arg("rx"), nb::arg("stamps"))
       .def("receive", &DatagramReceiver::receive, nb::arg("fd"),
            nb::call_guard<nb::gil_scoped_release>());
+  m.attr("SLOW") = int(fri_session::SLOW);
+  m.attr("TAKEN") = int(fri_session::TAKEN);
+  m.attr("REPLIED") = int(fri_session::REPLIED);
+  m.attr("DEFERRED") = int(fri_session::DEFERRED);
+  m.attr("SEND_FAILED") = int(fri_session::SEND_FAILED);
+  m.attr("N_REGISTERS") = int(fri_session::N_REGISTERS);
+  nb::class_<SessionStep>(m, "SessionStep")
+      .def(nb::init<DatagramReceiver&, MonitoringReader&, CommandWriter&, I64Vec, Vec, Vec, U64Vec,
+                    Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, int>(),
+           nb::arg("receiver"), nb::arg("reader"), nb::arg("writer"), nb::arg("registers"),
+           nb::arg("clock"), nb::arg("joint_clock"), nb::arg("counters"),
+           nb::arg("decoded_measured"), nb::arg("decoded_ipo"), nb::arg("measured"),
+           nb::arg("ipo"), nb::arg("position"), nb::arg("target"), nb::arg("history"),
+           nb::arg("state_q"), nb::arg("state_qd"), nb::arg("prev_q"), nb::arg("n_joints"),
+           nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>(), nb::keep_alive<1, 4>())
+      .def("receive", &SessionStep::receive, nb::arg("fd"),
+           nb::call_guard<nb::gil_scoped_release>())
+      // short and never blocking: the GIL is kept (releasing it would let another thread take
+      // it right before the reply goes out)
+      .def("write", &SessionStep::write, nb::arg("fd"), nb::arg("q"), nb::arg("active"))
+      .def("flush", &SessionStep::flush, nb::arg("fd"))
+      .def_prop_ro("last_length", &SessionStep::last_length);
   nb::class_<CommandWriter>(m, "CommandWriter")
       .def(nb::init<Bytes, Vec, int, bool>(), nb::arg("tx"), nb::arg("joints"),
            nb::arg("n_joints"), nb::arg("framed"))

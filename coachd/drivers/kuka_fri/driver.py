@@ -57,7 +57,25 @@ from coachd.drivers.kuka_fri.messages import (
     FriWrongMessageId,
     SessionState,
 )
-from coachd.drivers.kuka_fri.session import FriSession
+from coachd.drivers.kuka_fri.session import (
+    R_DEFER,
+    R_LAST_SEQ,
+    R_LOST,
+    R_PEER_IP,
+    R_PEER_PORT,
+    R_PENDING,
+    R_PENDING_JOINTS,
+    R_PENDING_REFLECTED,
+    R_PENDING_SEQ,
+    R_REPLY_KIND,
+    R_SEND_ERRNO,
+    R_SEND_NS,
+    R_SENT,
+    R_STEADY_LAYOUT,
+    R_STEP_NS,
+    R_TX_NS,
+    FriSession,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -69,6 +87,9 @@ _TIMESPEC = struct.Struct("@qq")
 # the kernel's receive time stamp of each datagram (Linux SO_TIMESTAMPNS = SCM_TIMESTAMPNS)
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)
 _ANCILLARY = socket.CMSG_SPACE(_TIMESPEC.size)
+J_T0, J_PREV_T, J_HAVE_PREV, J_T = range(4)  # FriDriver._joint_clock (SessionStep's J_*)
+# what the compiled SessionStep.receive did (coachd_native._fri's SLOW, REPLIED, ...)
+_SLOW, _TAKEN, _REPLIED, _DEFERRED, _SEND_FAILED = range(5)
 LATE_LOG = 4096  # replies later than one send period kept (the first ones; counted beyond)
 log = logging.getLogger(__name__)
 
@@ -176,9 +197,11 @@ class FriDriver(Driver):
         self._sock: socket.socket | None = None
         self._pending: Command | None = None
         self._prev_q = np.zeros(n_joints)
-        self._prev_t = 0.0
-        self._have_prev = False
-        self._t0 = 0.0
+        # the joint state's clock: the monotonic origin (s), the last sample's time, whether
+        # there is one, this sample's time (shared with the compiled SessionStep: J_*)
+        self._joint_clock = np.zeros(4)
+        self._step = None  # the compiled steady state (codec "compiled"), bound at first read
+        self._bound_state: JointState | None = None
         self._rx = self._decoder.rx  # datagrams are received straight into the decoder's buffer
         self._rx_buffers = [self._rx]
         self._connecting = False
@@ -186,7 +209,8 @@ class FriDriver(Driver):
         self._reported: set[FaultKind] = set()
         self.foreign = 0  # datagrams from another address than the robot's, ignored
         self.rejected = 0  # undecodable datagrams from the robot's address
-        self.sent = 0  # replies sent
+        self.steady = 0  # messages the compiled steady state took whole (codec "compiled")
+        self._owed = 0  # ... the last one's outcome, its bookkeeping not done yet (0: none)
         # When the last monitoring message arrived and was read, on perf_counter_ns's clock
         # (CLOCK_MONOTONIC): the receive was called (called_ns), the datagram arrived (the
         # kernel's stamp: arrival_ns; called_ns if the system gives none), the receive
@@ -197,7 +221,12 @@ class FriDriver(Driver):
         self.arrival_ns = 0
         self.returned_ns = 0
         self.rx_ns = 0
-        self.woke_late_ns = 0  # returned − max(arrival, called): the wake-up, for the timing
+        # max(arrival, called): when the daemon was waiting and the message was there — the
+        # start of this cycle's own response (a message queued behind the cycle before was
+        # late already: that cycle's work is counted, once, where it ran long)
+        self.ready_ns = 0
+        self.woke_late_ns = 0  # returned − ready: the wake-up, for the timing
+        self.stepped_ns = 0  # the compiled steady step done (returned if it did not run)
         self.gil_wait_ns = 0  # rx − returned
         self.tx_ns = 0  # ... and when its reply was sent
         self._period_ns = round(period * 1e9)
@@ -253,7 +282,7 @@ class FriDriver(Driver):
         self._sock = sock
         self._fd = sock.fileno()
         self._wait = -1.0
-        self._t0 = time.monotonic()
+        self._joint_clock[J_T0] = time.monotonic()
         self._connecting = True  # the first read waits up to connect_timeout for the robot
 
     def _tune(self, sock: socket.socket) -> None:
@@ -279,6 +308,11 @@ class FriDriver(Driver):
         self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, timeval)
         self._wait = seconds
 
+    @property
+    def sent(self) -> int:
+        """Replies sent."""
+        return int(self.session.registers[R_SENT])
+
     def _on_activate(self) -> None:
         s = self.session
         if s.brake is None:
@@ -297,9 +331,11 @@ class FriDriver(Driver):
         if self.braking:
             raise LifecycleError("kuka_fri: still braking to standstill; arm again when at rest")
         s.start_commanding()
+        s.registers[R_DEFER] = 1  # replies wait for write(): this cycle's command
 
     def _on_deactivate(self) -> None:
         self.session.stop_commanding()
+        self.session.registers[R_DEFER] = 0
 
     def _on_shutdown(self) -> None:
         if self.late_replies:
@@ -313,6 +349,7 @@ class FriDriver(Driver):
         super().clear_faults()
         self._reported.clear()
         self._checked_period = -1  # a wrong send period is reported again
+        self.session.registers[R_STEADY_LAYOUT] = -1  # ... by the next message, in Python
 
     def _fault(self, kind: FaultKind, message: str) -> None:
         """Report the first fault of each kind since the last re-arm (a stream of bad
@@ -331,39 +368,80 @@ class FriDriver(Driver):
             )
         return self._peer is None or addr == self._peer
 
+    def _bind(self, state: JointState):
+        """The compiled steady state over this driver's, its session's and ``state``'s
+        buffers (again if the loop hands over another state)."""
+        if state is not self._bound_state:
+            from coachd_native import _fri
+
+            s, d = self.session, self._decoder
+            self._step = _fri.SessionStep(
+                self._receiver,
+                d._native,
+                self._writer,
+                s.registers,
+                s.clock,
+                self._joint_clock,
+                d._counters,
+                d._measured,
+                d._ipo,
+                s.measured,
+                s.ipo,
+                s._position,
+                s.target,
+                s._history.reshape(-1),
+                state.q,
+                state.qd,
+                self._prev_q,
+                self.n_joints,
+            )
+            self._bound_state = state
+        return self._step
+
     def _receive(self, state: JointState, first: bool = False) -> None:
         sock = self._sock
         assert sock is not None
-        self._flush()  # one receive, one reply: an unsent reply goes out before the next
+        session = self.session
+        regs = session.registers
+        step = None if self._receiver is None else self._bind(state)
+        if self._owed or regs[R_PENDING] or self._pending is not None:
+            self._flush()  # one receive, one reply: an unsent reply goes out before the next
         wait = self.connect_timeout if first else self.timeout
         deadline = time.monotonic() + wait
         foreign, rejected = self.foreign, self.rejected
-        session = self.session
         decode = self._decoder.decode_received
-        receiver = self._receiver
         remaining = wait
         while True:
             if remaining <= 0:
                 self._timed_out(wait, first, self.foreign - foreign, self.rejected - rejected)
                 return
             self._set_wait(remaining)
-            if receiver is not None:
-                n = receiver.receive(self._fd)  # recvmsg without the GIL
+            if step is not None:
+                # recvmsg without the GIL; a steady-state message is taken whole, in C++
+                k = step.receive(self._fd)
                 self.rx_ns = time.perf_counter_ns()
-                if n < 0:
-                    if n == -errno.EINTR:  # a signal: its handler has run; wait on
+                if k < 0:
+                    if k == -errno.EINTR:  # a signal: its handler has run; wait on
                         remaining = deadline - time.monotonic()
                         continue
-                    if n == -errno.EAGAIN:  # SO_RCVTIMEO ran out
+                    if k == -errno.EAGAIN:  # SO_RCVTIMEO ran out
                         self._timed_out(
                             wait, first, self.foreign - foreign, self.rejected - rejected
                         )
                         return
-                    raise OSError(-n, os.strerror(-n))
+                    raise OSError(-k, os.strerror(-k))
+                if k != _SLOW:  # taken whole: only what the cycle needs now
+                    self._silent = False
+                    state.t = self._joint_clock.item(J_T)
+                    self._owed = k  # the bookkeeping: after the reply is out
+                    if k != _DEFERRED:
+                        self._settle()
+                    return
                 called, arrived, returned, host, port = self._stamps.tolist()
+                n = step.last_length
                 if (host, port) == self._peer_key:
                     addr = self._peer
-                else:  # not the pinned robot's (or none pinned yet): the slow path
+                else:  # not the pinned robot's (or none pinned yet)
                     addr = (socket.inet_ntoa(host.to_bytes(4, "big")), port)
             else:
                 called = time.perf_counter_ns()
@@ -378,10 +456,7 @@ class FriDriver(Driver):
                 self.foreign += 1
                 remaining = deadline - time.monotonic()  # the wait is for the robot's message
                 continue
-            self.called_ns, self.returned_ns = called, returned
-            self.arrival_ns = arrived = arrived or returned  # no stamp: no wake-up measured
-            self.woke_late_ns = returned - (arrived if arrived > called else called)
-            self.gil_wait_ns = self.rx_ns - returned
+            self._stamp_arrival(called, arrived, returned)
             try:
                 msg = decode(n)
             except FriDecodeError as exc:
@@ -401,13 +476,7 @@ class FriDriver(Driver):
                 continue  # a duplicate or out of the stream: not a new cycle
             self._silent = False
             if addr != self._peer:  # unconfigured: the first valid sender is the robot now
-                self._peer = addr
-                self._peer_key = (
-                    int.from_bytes(socket.inet_aton(addr[0]), "big"),
-                    addr[1],
-                )
-                if self._writer is not None:
-                    self._writer.set_peer(addr[0], addr[1])
+                self._pin(addr)
             self.health.lost_packets = session.lost_packets
             for f in faults:
                 self._fault(f.kind, f.message)
@@ -416,22 +485,72 @@ class FriDriver(Driver):
             reply = session.reply()  # after the faults: a fault's reply already brakes
             self._reply_arrival = self.arrival_ns
             self._reply_robot_seq = session.last_sequence
+            if step is not None:
+                # steady: the next message of this layout is the compiled cycle's
+                steady = not faults and session.measured_fresh and not session.braking
+                regs[R_STEADY_LAYOUT] = self._decoder.layout_id if steady else -1
+                regs[R_REPLY_KIND] = session.steady_reply()
             if reply is not None:
-                if self.lifecycle is Lifecycle.ACTIVE:
+                if step is not None:  # the compiled sender sends it (now or after write)
+                    regs[R_PENDING] = 1
+                    regs[R_PENDING_SEQ] = reply.sequence
+                    regs[R_PENDING_REFLECTED] = reply.reflected
+                    regs[R_PENDING_JOINTS] = reply.joint_position is not None
+                    if self.lifecycle is not Lifecycle.ACTIVE:
+                        self._flush()
+                elif self.lifecycle is Lifecycle.ACTIVE:
                     self._pending = reply  # write() fills in this cycle's command
                 else:
                     self._send(reply)
             break
         if session.measured_fresh:  # else the whole sample stays the last good message's
+            clock = self._joint_clock
             t = self._now()
             state.q[:] = session.measured
-            if self._have_prev and t > self._prev_t:
+            if clock[J_HAVE_PREV] and t > clock[J_PREV_T]:
                 np.subtract(state.q, self._prev_q, out=state.qd)
-                state.qd /= t - self._prev_t
+                state.qd /= t - clock[J_PREV_T]
             self._prev_q[:] = state.q
-            self._prev_t = t
-            self._have_prev = True
+            clock[J_PREV_T] = clock[J_T] = t
+            clock[J_HAVE_PREV] = 1.0
             state.t = t
+
+    def _settle(self) -> None:
+        """The bookkeeping of a message the compiled steady state took (``_owed``: its
+        outcome), once its reply is out: stamps, counts, the late-reply log."""
+        k, self._owed = self._owed, 0
+        regs = self.session.registers
+        called, arrived, returned, _, _ = self._stamps.tolist()
+        self.steady += 1
+        self._stamp_arrival(called, arrived, returned)
+        self.stepped_ns = stepped = int(regs[R_STEP_NS])
+        self.gil_wait_ns = self.rx_ns - stepped
+        self.decoded_ns = self.rx_ns
+        self.health.lost_packets = int(regs[R_LOST])
+        self._reply_arrival = self.arrival_ns
+        self._reply_robot_seq = int(regs[R_LAST_SEQ])
+        if k == _REPLIED:
+            self._sent_now()
+        elif k == _SEND_FAILED:
+            self._send_failed()
+
+    def _stamp_arrival(self, called: int, arrived: int, returned: int) -> None:
+        self.called_ns, self.returned_ns = called, returned
+        self.arrival_ns = arrived = arrived or returned  # no stamp: no wake-up measured
+        self.ready_ns = ready = arrived if arrived > called else called
+        self.woke_late_ns = returned - ready
+        self.stepped_ns = returned  # the compiled steady step's end (else: nothing ran)
+        self.gil_wait_ns = self.rx_ns - returned
+
+    def _pin(self, addr: tuple[str, int]) -> None:
+        """The robot's address: replies go there (and only its datagrams count)."""
+        self._peer = addr
+        ip = int.from_bytes(socket.inet_aton(addr[0]), "big")
+        self._peer_key = (ip, addr[1])
+        regs = self.session.registers
+        regs[R_PEER_IP], regs[R_PEER_PORT] = ip, addr[1]
+        if self._writer is not None:
+            self._writer.set_peer(addr[0], addr[1])
 
     def _timed_out(self, wait: float, first: bool, foreign: int, rejected: int) -> None:
         others = ""
@@ -457,7 +576,7 @@ class FriDriver(Driver):
     def _now(self) -> float:
         """The robot's clock when it stamps its messages, else our receive time."""
         stamp = self.session.timestamp
-        return stamp if stamp is not None else time.monotonic() - self._t0
+        return stamp if stamp is not None else time.monotonic() - self._joint_clock[J_T0]
 
     def read(self, state: JointState) -> None:
         if self._sock is None:
@@ -470,31 +589,36 @@ class FriDriver(Driver):
         self.read_end_ns = time.perf_counter_ns()
 
     def _send(self, reply: Command) -> None:
+        """The pure-Python reference's send (codec "python")."""
         if self._peer is None or self._sock is None:
             return
-        q = reply.joint_position
-        writer = self._writer
-        if writer is not None:
-            if q is not None:
-                self._tx_joints[:] = q
-            self.send_ns = time.perf_counter_ns()
-            sent = writer.send(self._fd, reply.sequence, reply.reflected, q is not None)
-            if sent < 0:
-                self._fault(
-                    FaultKind.CONNECTION_LOST,
-                    f"cannot send to {self._peer}: [Errno {-sent}] {os.strerror(-sent)}",
-                )
-                return
-        else:
-            self.send_ns = time.perf_counter_ns()
-            data = self._template.encode(reply.sequence, reply.reflected, q)
-            try:
-                self._sock.sendto(data, self._peer)
-            except OSError as exc:  # e.g. the network is down: the robot will miss this reply
-                self._fault(FaultKind.CONNECTION_LOST, f"cannot send to {self._peer}: {exc}")
-                return
-        tx = self.tx_ns = time.perf_counter_ns()
-        self.sent += 1
+        self.send_ns = time.perf_counter_ns()
+        data = self._template.encode(reply.sequence, reply.reflected, reply.joint_position)
+        try:
+            self._sock.sendto(data, self._peer)
+        except OSError as exc:  # e.g. the network is down: the robot will miss this reply
+            self._fault(FaultKind.CONNECTION_LOST, f"cannot send to {self._peer}: {exc}")
+            return
+        self.tx_ns = time.perf_counter_ns()
+        self.session.registers[R_SENT] += 1
+        self._late_check()
+
+    def _sent_now(self) -> None:
+        """The compiled sender sent the pending reply: its stamps."""
+        regs = self.session.registers
+        self.send_ns = int(regs[R_SEND_NS])
+        self.tx_ns = int(regs[R_TX_NS])
+        self._late_check()
+
+    def _send_failed(self) -> None:
+        err = int(self.session.registers[R_SEND_ERRNO])
+        self._fault(
+            FaultKind.CONNECTION_LOST,
+            f"cannot send to {self._peer}: [Errno {err}] {os.strerror(err)}",
+        )
+
+    def _late_check(self) -> None:
+        tx = self.tx_ns
         if tx - self._reply_arrival >= self._period_ns:  # late by the robot's deadline
             k = self.late_replies
             self.late_replies = k + 1
@@ -529,12 +653,32 @@ class FriDriver(Driver):
         )
 
     def _flush(self) -> None:
+        step = self._step
+        if step is not None:
+            sent = step.flush(self._fd)
+            if self._owed:
+                self._settle()
+            if sent > 0:
+                self._sent_now()
+            elif sent < 0:
+                self._send_failed()
+            return
         reply, self._pending = self._pending, None
         if reply is not None:
             self._send(reply)
 
     def write(self, q_command: FloatArray) -> None:
         self.write_ns = time.perf_counter_ns()
+        step = self._step
+        if step is not None:  # the command into the pending reply, and sent: one call
+            sent = step.write(self._fd, q_command, self.lifecycle is Lifecycle.ACTIVE)
+            if self._owed:
+                self._settle()
+            if sent > 0:
+                self._sent_now()
+            elif sent < 0:
+                self._send_failed()
+            return
         s = self.session
         if self.lifecycle is Lifecycle.ACTIVE:
             s.command(q_command)

@@ -245,6 +245,11 @@ class MonitoringDecoder:
                 _fri.IPO_NOT_FINITE: "ipo joint position: NaN or Inf",
             }
 
+    @property
+    def layout_id(self) -> int:
+        """The kept layout the last message was read by or learned as (-1: none)."""
+        return -1 if self._last is None else self._last.id
+
     def decode_received(self, n: int) -> Monitoring:
         """The message received into :attr:`rx` (its first ``n`` bytes)."""
         native = self._native

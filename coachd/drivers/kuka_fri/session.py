@@ -17,6 +17,17 @@ only if the next message continues it. So no single datagram can make the
 genuine messages look stale — a forged counter far ahead costs nothing, one
 a little ahead at most one reply — and a robot that restarts its counter is
 followed after two messages.
+
+**Registers.** The counters and flags the steady state changes (sequence, counts,
+the multiplier's phase, our reply counter, the commanding flags, the robot's
+time stamp) live in two numpy arrays, :attr:`FriSession.registers` (int64) and
+:attr:`FriSession.clock` (float64), behind plain attributes. The driver's
+compiled cycle (``coachd_native._fri.SessionStep``, codec ``compiled``) takes
+the steady-state message — the same kept layout as the last one this class
+judged steady, the next counter within the window, not braking — in C++ on the
+same registers, with exactly this class's arithmetic; everything else (the
+first message, a new layout, a gap beyond the window, a duplicate, braking) is
+this class's, as it is for every message with codec ``python``.
 """
 
 from __future__ import annotations
@@ -46,6 +57,63 @@ ACCEPTED_COMMAND_MODES = (None, ClientCommandMode.POSITION)
 ACCEPTED_OVERLAYS = (None, OverlayType.JOINT)
 
 
+# FriSession.registers: the steady state, shared with the compiled SessionStep (its enum)
+(
+    R_LAST_SEQ,  # the stream's counter, -1: none yet
+    R_CANDIDATE,  # an out-of-stream counter that becomes the stream if continued, -1: none
+    R_LOST,
+    R_RECEIVED,
+    R_REPLIES,
+    R_SINCE_REPLY,
+    R_REPLY_SEQ,
+    R_MULTIPLIER,
+    R_WINDOW,
+    R_COMMANDING,
+    R_HISTORY_N,
+    R_STEADY_LAYOUT,  # the compiled cycle's: the kept layout judged steady (-1: none)
+    R_REPLY_KIND,  # ... what a steady message is answered with (REPLY_*)
+    R_DEFER,  # ... 1: the reply waits for write() (the driver is commanding)
+    R_PENDING,  # ... a reply waiting: its sequence, reflected, with joints
+    R_PENDING_SEQ,
+    R_PENDING_REFLECTED,
+    R_PENDING_JOINTS,
+    R_SENT,  # ... replies sent, and stamps (perf_counter_ns) of the last one
+    R_SEND_NS,
+    R_TX_NS,
+    R_SEND_ERRNO,  # ... the last failed send's errno (0: none)
+    R_PEER_IP,  # ... the pinned robot's IPv4 address and port (-1: none)
+    R_PEER_PORT,
+    R_STEP_NS,  # ... when its last steady step was done (perf_counter_ns)
+    N_REGISTERS,
+) = range(26)
+# what a steady message is answered with
+REPLY_NONE, REPLY_HEADER, REPLY_IPO, REPLY_TARGET, REPLY_HELD = range(5)
+# FriSession.clock: the robot's time stamp of the last message (s), 1.0 if it had one
+C_STAMP, C_HAS_STAMP = range(2)
+
+
+def _register(index: int, doc: str, *, none: bool = False) -> property:
+    """An int attribute over ``registers[index]`` (``none``: -1 reads as None)."""
+    if none:
+
+        def get(self: FriSession) -> int | None:
+            v = int(self.registers[index])
+            return None if v < 0 else v
+
+        def put(self: FriSession, value: int | None) -> None:
+            self.registers[index] = -1 if value is None else value
+
+    else:
+
+        def get(self: FriSession) -> int:  # type: ignore[misc]
+            return int(self.registers[index])
+
+        def put(self: FriSession, value: int) -> None:  # type: ignore[misc]
+            self.registers[index] = value
+
+    return property(get, put, doc=doc)
+
+
 @dataclass(frozen=True)
 class SessionFault:
     kind: FaultKind
@@ -53,26 +121,32 @@ class SessionFault:
 
 
 class FriSession:
+    last_sequence = _register(R_LAST_SEQ, "the stream's sequence counter", none=True)
+    _candidate = _register(R_CANDIDATE, "an out-of-stream counter", none=True)
+    lost_packets = _register(R_LOST, "gaps in the robot's counter")
+    received = _register(R_RECEIVED, "messages taken as cycles")
+    replies = _register(R_REPLIES, "replies decided")
+    _since_reply = _register(R_SINCE_REPLY, "messages since the last reply")
+    _reply_sequence = _register(R_REPLY_SEQ, "our next reply's sequence counter")
+    receive_multiplier = _register(R_MULTIPLIER, "the robot's receive multiplier")
+    window = _register(R_WINDOW, "counter steps that still count as the next cycle")
+    _history_n = _register(R_HISTORY_N, "commands in the history (≤ 3)")
+
     def __init__(self, n_joints: int, *, period: float = 0.005, window: int = 8):
         self.n_joints = n_joints
         self.period = period
+        self.registers = np.zeros(N_REGISTERS, dtype=np.int64)
+        self.registers[[R_LAST_SEQ, R_CANDIDATE, R_STEADY_LAYOUT, R_PEER_IP, R_PEER_PORT]] = -1
+        self.clock = np.zeros(2)
         self.window = max(1, int(window))  # counter steps that still count as the next cycle
         self.state = SessionState.IDLE
         self.quality = Quality.POOR
-        self.last_sequence: int | None = None
-        self._candidate: int | None = None  # an out-of-stream counter: the stream if continued
-        self.lost_packets = 0
-        self.received = 0  # messages taken as cycles
-        self.replies = 0
         self.duplicates = 0
         self.stale = 0  # older than the stream (reordered, delayed)
         self.out_of_window = 0  # far ahead of the stream (forged, or a restarted counter)
         self.resyncs = 0  # times the stream was taken up again from a new counter
-        self._reply_sequence = 0
-        self._since_reply = 0
         self.operation_mode: OperationMode | None = None
         self.safety_state: SafetyState | None = None
-        self.commanding = False  # True while our target is being sent
         self.target = np.zeros(n_joints)
         self.measured = np.zeros(n_joints)
         self.measured_fresh = False
@@ -83,16 +157,50 @@ class FriSession:
         self.client_command_mode: ClientCommandMode | None = None
         self.overlay_type: OverlayType | None = None
         self.fresh = False  # the last message was a new cycle (not a duplicate or stale)
-        self.timestamp: float | None = None  # the robot's clock of the last message, s
         # the last three commands (newest first), for the brake's starting state
         self._history = np.zeros((3, n_joints))
-        self._history_n = 0
         self.brake: Brake | None = None
         self.braking = False  # continuing the last command to standstill
         self._holding = False  # at standstill after braking: the hold position is sent
         self._moved = False  # this COMMANDING_ACTIVE phase carried our commands
         self._command = Command(0, 0)
         self._position = np.zeros(n_joints)
+
+    @property
+    def commanding(self) -> bool:
+        """True while our target is being sent."""
+        return bool(self.registers[R_COMMANDING])
+
+    @commanding.setter
+    def commanding(self, value: bool) -> None:
+        self.registers[R_COMMANDING] = bool(value)
+
+    @property
+    def timestamp(self) -> float | None:
+        """The robot's clock of the last message, s (None: it sent none)."""
+        c = self.clock
+        return float(c[C_STAMP]) if c[C_HAS_STAMP] else None
+
+    @timestamp.setter
+    def timestamp(self, value: float | None) -> None:
+        self.clock[C_STAMP] = 0.0 if value is None else value
+        self.clock[C_HAS_STAMP] = value is not None
+
+    def steady_reply(self) -> int:
+        """What :meth:`reply` answers the next message with if nothing changes (REPLY_*):
+        for the compiled cycle, after this class judged a message steady."""
+        state = self.state
+        if state == SessionState.IDLE:
+            return REPLY_NONE
+        if state == SessionState.COMMANDING_WAIT:
+            return REPLY_IPO if self.has_ipo else REPLY_NONE
+        if state == SessionState.COMMANDING_ACTIVE:
+            if self.commanding:
+                return REPLY_TARGET
+            if self.braking or self._holding:
+                return REPLY_HELD
+            return REPLY_NONE if not self.has_ipo or self._moved else REPLY_IPO
+        return REPLY_HEADER
 
     # -- limits and the commanded history ---------------------------------------------
 
@@ -110,6 +218,7 @@ class FriSession:
         self.commanding = True
         self.braking = self._holding = False
         self._moved = True
+        self.registers[R_STEADY_LAYOUT] = -1  # the reply changes: the next message is judged
 
     def command(self, q: FloatArray) -> None:
         """This cycle's target while commanding."""
@@ -125,6 +234,7 @@ class FriSession:
         if not self.commanding:
             return
         self.commanding = False
+        self.registers[R_STEADY_LAYOUT] = -1  # braking: every message is judged here
         brake = self.brake
         if brake is None or self.state != SessionState.COMMANDING_ACTIVE:
             self._holding = self.state == SessionState.COMMANDING_ACTIVE
