@@ -645,7 +645,10 @@ def test_daemon_executes_a_primitive_over_fri_like_over_the_sim_driver(popen):
 @pytest.mark.parametrize(
     ("fault", "kind"),
     [
-        ("drop@1.0+0.1", FaultKind.TIMEOUT),
+        # silent for three read timeouts (20 periods: 0.1 s): a drop of exactly one left it
+        # to a wake-up of the loaded machine whether the timeout or the robot's end of the
+        # overlay (its quality falls after two lost replies) was seen first
+        ("drop@1.0+0.3", FaultKind.TIMEOUT),
         ("corrupt@1.0", FaultKind.DECODE_ERROR),
         ("poor@1.0+0.1", FaultKind.PROTOCOL),
         ("safety_stop@1.0+0.1", FaultKind.ROBOT_SAFETY),
