@@ -113,6 +113,8 @@ def profile_file(
 
 def load_profile(ref: str | Path = DEFAULT_PROFILE, overrides: Sequence[str] = ()) -> LoadedProfile:
     """Load and validate a profile; raises :class:`ProfileError` listing every problem."""
+    # imported here, not at the top: the checks pull in pinocchio and the learning
+    # core, which `coachd --help` and reading the YAML do not need
     from coachd.config.consistency import check_consistency
 
     path = profile_file(ref)

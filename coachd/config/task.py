@@ -41,9 +41,6 @@ class ArmTaskSpec:
     kind: str
 
 
-PLANAR_LETTER_CENTRE = (0.55, 0.2)  # where the planar_3dof arm draws (its reach's middle)
-
-
 def drawing_arm(profile: Profile, robot: RobotModel, letter: Letter) -> DrawingArm:
     """The profile's arm drawing on its plane: a planar arm's own, a spatial arm's z = centre."""
     if robot.name == "planar_3dof" and letter.centre is None and letter.size == 0.3:

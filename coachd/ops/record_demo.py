@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from coachd.config.loader import LoadedProfile
+from coachd.config.primitive import AXES
 from coachd.daemon.setup import SimSetup, sim_setup
 from coachd.drivers.base import Driver, JointState
 from coachd.drivers.mujoco_sim import MujocoDriver
@@ -45,7 +46,6 @@ from coachd.learning.demo_file import DemonstrationMeta, save_demonstration
 from coachd.learning.trajectory import Demonstration
 from coachd.ops.keyboard_jog import KeyboardJog, show, terminal_keys
 
-AXES = ("x", "y", "z")
 REST_SPEED = 0.01  # rad/s: slower than this on every joint is standing still
 MIN_SAMPLES = 10
 
