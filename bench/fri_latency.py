@@ -172,9 +172,15 @@ def parse_late_replies(text: str) -> dict[int, dict[str, float]]:
 
 
 def attribute(
-    robot_late: list, daemon_late: dict[int, dict], steal: dict, cpus: dict, slowest: int = 10
+    robot_late: list,
+    daemon_late: dict[int, dict],
+    steal: dict,
+    cpus: dict,
+    slowest: int = 10,
+    robot_lost: list | None = None,
 ) -> list[dict]:
-    """Where each of the robot's slowest late replies came from.
+    """Where each reply the robot counted lost, and each of its slowest late replies, came
+    from (lost ones first: they are what lowers the robot's quality most).
 
     The robot's latency runs from its send to the reply's arrival (kernel stamps on
     both sides of the loopback). The daemon's record splits its own share: its datagram
@@ -185,10 +191,17 @@ def attribute(
     the CPU away meanwhile.
     """
     rows = []
-    for seq, latency_us, sent in sorted(robot_late, key=lambda r: -r[1])[:slowest]:
+    lost = [(seq, None, sent) for seq, sent in (robot_lost or [])[:slowest]]
+    for seq, latency_us, sent in lost + sorted(robot_late, key=lambda r: -r[1])[:slowest]:
         d = daemon_late.get(seq)
-        row: dict = {"sequence": seq, "robot_latency_us": round(latency_us)}
-        t1 = sent + latency_us * 1e-6
+        row: dict = {
+            "sequence": seq,
+            # None: lost (no reply within the robot's limit; it may have come later)
+            "robot_latency_us": None if latency_us is None else round(latency_us),
+        }
+        if d is None and latency_us is None:
+            continue  # lost while the daemon was not answering at all (the session's end)
+        t1 = sent + (d["arrival_to_sent_us"] if latency_us is None else latency_us) * 1e-6
         row["steal_ms"] = {who: steal_between(steal, cpu, sent, t1) for who, cpu in cpus.items()}
         if d is None:
             row["daemon"] = None
@@ -284,7 +297,9 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
         "daemon": {k: d[k] for k in ("rollouts", "completed", "phase", "fault", "timing")},
         "cpus": cpus,
         "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
-        "late_replies": attribute(robot["late_replies"], daemon_late, stolen, cpus),
+        "late_replies": attribute(
+            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+        ),
     }
 
 
@@ -477,7 +492,9 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None
         "codec": codec,
         "cpus": cpus,
         "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
-        "late_replies": attribute(robot["late_replies"], daemon_late, stolen, cpus),
+        "late_replies": attribute(
+            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+        ),
         "cycle_kernel": core.config.kernel,  # compiled: issue 15's one call; reference: Python
         "rollouts": core.rollouts,
         "robot_missed_replies": robot["missed_replies"],
@@ -556,6 +573,9 @@ def _slowest_text(late: list[dict]) -> str:
             f" ({d['queued']} queued + {d['woken_late']} woken late + {d['gil']} GIL + "
             f"{d['cycle']} cycle)"
         )
+    if r["robot_latency_us"] is None:
+        after = d["arrival_to_sent_us"] / 1e3
+        return f"lost (answered {after:.2f} ms after arrival{split}): {r['cause']}"
     return f"{r['robot_latency_us'] / 1e3:.2f} ms{split}: {r['cause']}"
 
 

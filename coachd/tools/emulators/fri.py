@@ -173,6 +173,8 @@ class Report:
     # can find each one in the client's own record (by sequence) and the host's (by time)
     late_replies: list[tuple[int, float, float]] = field(default_factory=list)
     late_reply_count: int = 0
+    # replies never taken (counted lost): (message's sequence, sent at, CLOCK_MONOTONIC s)
+    lost_replies: list[tuple[int, float]] = field(default_factory=list)
 
     def summary(self) -> dict:
         lat = np.array(self.latencies_us) if self.latencies_us else np.array([np.nan])
@@ -204,6 +206,7 @@ class Report:
             "ended_by": self.ended_by,
             "late_replies": self.late_replies,
             "late_reply_count": self.late_reply_count,
+            "lost_replies": self.lost_replies,
         }
 
 
@@ -510,7 +513,9 @@ class FriRobotEmulator:
     def _expire(self, now: float) -> None:
         while self._awaiting and self._awaiting[0][1] < now:
             seq, _ = self._awaiting.popleft()
-            self._sent_at.pop(seq, None)
+            sent = self._sent_at.pop(seq, None)
+            if sent is not None and len(self.report.lost_replies) < 1000:
+                self.report.lost_replies.append((seq, sent))
             self.report.missed_replies += 1
             if len(self.report.missed_seqs) < 100:
                 self.report.missed_seqs.append((seq, self.state.name))
