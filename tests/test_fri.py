@@ -688,10 +688,12 @@ def test_each_fault_hook_gives_its_typed_fault_and_a_safe_stop(fault, kind, pope
 def test_transient_packet_faults_are_counted_not_fatal(fault, counter, popen):
     from coachd.daemon.core import Phase
 
-    phase, core, records, _ = run_daemon_over_fri(popen, faults=(fault,))
+    phase, core, records, rep = run_daemon_over_fri(popen, faults=(fault,))
     assert phase is Phase.ARMED, core.gate.latched
     assert records[-1]["completed"]
     assert getattr(core.driver.session, counter) >= 1
+    # the robot names each reply it counted lost (a dropped message is one): by sequence
+    assert len(rep["lost_replies"]) == min(rep["missed_replies"], 1000)
 
 
 @pytest.mark.slow
@@ -1253,3 +1255,53 @@ def test_the_compiled_steady_state_answers_exactly_as_the_python_session(steps, 
     for c, p in zip(compiled, python, strict=True):
         assert c == p, (c, p)
     assert none == 0 and steady > 0  # the compiled run took the steady state in C++
+
+
+@pytest.mark.parametrize("codec", ["compiled", "python"])
+def test_a_late_reply_is_split_by_the_kernels_arrival_stamp(codec):
+    """Each datagram carries the kernel's arrival stamp. A message that arrived while the
+    driver was busy elsewhere is counted queued behind the daemon's work, not as a late
+    wake-up; one that arrived while it waited is counted from its arrival. Replies a send
+    period or more after arrival are kept with the robot's counter, and named at shutdown."""
+    port = free_udp_port()
+    robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    robot.bind(("127.0.0.1", 0))
+    target = ("127.0.0.1", port)
+    drv = FriDriver(7, 0.005, bind="127.0.0.1", port=port, codec=codec)
+    state = JointState.zeros(7)
+    messages = [robot_message(k, (1, k * 5_000_000), V1) for k in range(12)]
+    try:
+        configure_against(drv, robot, messages[0])
+        for k in range(1, 10):  # the steady state (codec "compiled": the C++ step)
+            robot.sendto(messages[k], target)
+            drv.read(state)
+            drv.advance()
+        before = drv.late_replies
+        robot.sendto(messages[10], target)
+        time.sleep(0.03)  # the daemon busy elsewhere: the message waits in the socket
+        drv.read(state)
+        drv.advance()
+        queued = (drv.arrival_ns, drv.called_ns, drv.ready_ns, drv.returned_ns, drv.tx_ns)
+        late = drv.late_log[before].tolist()
+        # now the driver waits first and the message comes to it
+        import threading
+
+        later = threading.Timer(0.02, robot.sendto, (messages[11], target))
+        later.start()
+        drv.read(state)
+        later.join()
+        waited = (drv.arrival_ns, drv.called_ns, drv.ready_ns, drv.returned_ns)
+        summary = drv.late_summary()
+    finally:
+        drv.shutdown()
+        robot.close()
+    arrival, called, ready, returned, tx = queued
+    assert arrival + 25_000_000 <= called == ready <= returned  # 30 ms in the socket
+    assert drv.late_replies > before
+    assert late[0] == 10 and late[1] == arrival and late[5] == tx  # the robot's counter
+    assert "message 10: " in summary and "queued behind the daemon's work" in summary
+    arrival, called, ready, returned = waited
+    assert called < arrival == ready <= returned  # the wait was the robot's, not late
+    assert drv.woke_late_ns == returned - arrival
+    if codec == "compiled":
+        assert drv.steady >= 9

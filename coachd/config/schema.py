@@ -98,7 +98,8 @@ class KukaFri(Section):
     )
     codec: Literal["compiled", "python"] = Field(
         "compiled",
-        description="per-cycle decode/encode/send: compiled (C++, coachd_native) or the "
+        description="the per-message path: compiled (C++, coachd_native: the steady state's "
+        "receive, decode, session and reply, and the command's encode and send) or the "
         "pure-Python reference of the same steps",
     )
 

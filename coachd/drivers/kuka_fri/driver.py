@@ -19,10 +19,17 @@ command to standstill within the motion filter's limits
 commanding the robot's IPO position instead would jump back by everything
 our overlay has moved.
 
-``codec``: ``"compiled"`` (the default) reads each monitoring message by its
-kept layout and writes and sends each command in C++ (``coachd_native._fri``:
-one call each, no Python object); ``"python"`` is the pure-Python reference of
-the same two steps. Tests hold both to the same values and bytes.
+``codec``: ``"compiled"`` (the default) takes each steady-state monitoring
+message whole in C++ (``coachd_native._fri.SessionStep``: receive, read by its
+kept layout, judge, answer, the joint state — one call without the GIL) and
+writes and sends each command in one more; everything else goes through the
+Python session (``session.py``), which shares its registers. ``"python"`` is
+the pure-Python reference of all of it. Tests hold both to the same replies,
+counters and joint states.
+
+Each datagram carries the kernel's arrival stamp (``SO_TIMESTAMPNS``): a reply's
+delay is split into queued behind the daemon's earlier work, woken late, the
+GIL and the cycle (:attr:`late_log`, :meth:`late_summary`).
 """
 
 from __future__ import annotations
