@@ -692,8 +692,10 @@ def test_transient_packet_faults_are_counted_not_fatal(fault, counter, popen):
     assert phase is Phase.ARMED, core.gate.latched
     assert records[-1]["completed"]
     assert getattr(core.driver.session, counter) >= 1
-    # the robot names each reply it counted lost (a dropped message is one): by sequence
-    assert len(rep["lost_replies"]) == min(rep["missed_replies"], 1000)
+    # the robot names each reply it counted lost while commanding, by sequence and time
+    assert len(rep["lost_replies"]) == rep["missed_while_commanding"]
+    if counter == "lost_packets":  # a dropped message is one
+        assert rep["lost_replies"]
 
 
 @pytest.mark.slow

@@ -173,7 +173,8 @@ class Report:
     # can find each one in the client's own record (by sequence) and the host's (by time)
     late_replies: list[tuple[int, float, float]] = field(default_factory=list)
     late_reply_count: int = 0
-    # replies never taken (counted lost): (message's sequence, sent at, CLOCK_MONOTONIC s)
+    # replies never taken while commanding (counted lost): (message's sequence, sent at,
+    # CLOCK_MONOTONIC s)
     lost_replies: list[tuple[int, float]] = field(default_factory=list)
 
     def summary(self) -> dict:
@@ -514,13 +515,13 @@ class FriRobotEmulator:
         while self._awaiting and self._awaiting[0][1] < now:
             seq, _ = self._awaiting.popleft()
             sent = self._sent_at.pop(seq, None)
-            if sent is not None and len(self.report.lost_replies) < 1000:
-                self.report.lost_replies.append((seq, sent))
             self.report.missed_replies += 1
             if len(self.report.missed_seqs) < 100:
                 self.report.missed_seqs.append((seq, self.state.name))
             if self.state in (SessionState.COMMANDING_WAIT, SessionState.COMMANDING_ACTIVE):
                 self.report.missed_while_commanding += 1
+                if sent is not None and len(self.report.lost_replies) < 1000:
+                    self.report.lost_replies.append((seq, sent))
             self._recent.append((True, 0.0))
 
     def _hand_guided(self, t: float) -> np.ndarray:
