@@ -220,7 +220,7 @@ class FriDriver(Driver):
         self._owed = 0  # ... the last one's outcome, its bookkeeping not done yet (0: none)
         # When the last monitoring message arrived and was read, on perf_counter_ns's clock
         # (CLOCK_MONOTONIC): the receive was called (called_ns), the datagram arrived (the
-        # kernel's stamp: arrival_ns; called_ns if the system gives none), the receive
+        # kernel's stamp: arrival_ns; returned_ns if the system gives none), the receive
         # returned (returned_ns), the driver ran again (rx_ns: after the GIL, in Python).
         # A datagram that arrived before the call waited for the daemon (busy with the cycle
         # before); after it, for the kernel or the hypervisor to run the daemon.
@@ -234,7 +234,7 @@ class FriDriver(Driver):
         self.ready_ns = 0
         self.woke_late_ns = 0  # returned − ready: the wake-up, for the timing
         self.stepped_ns = 0  # the compiled steady step done (returned if it did not run)
-        self.gil_wait_ns = 0  # rx − returned
+        self.gil_wait_ns = 0  # rx − stepped: Python running again after the GIL
         self.tx_ns = 0  # ... and when its reply was sent
         self._period_ns = round(period * 1e9)
         # replies sent a send period or more after their message arrived: the robot's
