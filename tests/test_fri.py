@@ -1269,7 +1269,7 @@ def test_a_late_reply_is_split_by_the_kernels_arrival_stamp(codec):
     robot = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     robot.bind(("127.0.0.1", 0))
     target = ("127.0.0.1", port)
-    drv = FriDriver(7, 0.005, bind="127.0.0.1", port=port, codec=codec)
+    drv = FriDriver(7, 0.005, bind="127.0.0.1", port=port, codec=codec, timeout_periods=100)
     state = JointState.zeros(7)
     messages = [robot_message(k, (1, k * 5_000_000), V1) for k in range(12)]
     try:
@@ -1288,7 +1288,8 @@ def test_a_late_reply_is_split_by_the_kernels_arrival_stamp(codec):
         # now the driver waits first and the message comes to it
         import threading
 
-        later = threading.Timer(0.02, robot.sendto, (messages[11], target))
+        # (0.2 s: the read is under way long before, even on a loaded machine)
+        later = threading.Timer(0.2, robot.sendto, (messages[11], target))
         later.start()
         drv.read(state)
         later.join()
