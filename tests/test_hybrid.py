@@ -119,10 +119,44 @@ def test_a_press_in_a_ps_rollout_corrects_the_weights_that_rollout_ran():
     total = sum(u.delta_w for u in result.updates)
     np.testing.assert_allclose(result.final_weights, plan.weights + total)
     assert cost(result.final_weights) < min(cost(plan.weights), cost(learner.mean_weights))
+    mean = learner.mean_weights
     learner.finish(result.sample(), advice_used=True, final_weights=result.final_weights)
     guided = learner.plan(rng)
     assert guided.mode is RolloutMode.COACH
-    np.testing.assert_allclose(guided.weights, result.final_weights)  # not w^[k]
+    # the corrections start it, from the roll-out's weights or from w^[k], whichever is better
+    candidates = (result.final_weights, mean + total)
+    best = min(candidates, key=cost)
+    np.testing.assert_allclose(guided.weights, best)
+    assert not np.allclose(guided.weights, mean)  # never the unchanged mean
+
+
+def test_a_ps_rollouts_correction_is_carried_without_its_noise_when_that_is_better():
+    """The guided roll-out must not repeat its parent's PS noise where the noise does harm.
+
+    (Carried with it, the guided sample was the best of its batch, PI² moved w^[k] onto its
+    noise, and under a wrong teacher the hybrid ended costlier than PS alone.)
+    """
+    task = ViaPointTask(n_dofs=2)
+    prim = task.initial_primitive()
+    target = prim.weights + 0.1
+    n = prim.n_samples
+    mean = prim.weights
+    correction = 0.5 * (target - mean)  # half-way to the model's optimum
+    rng = np.random.default_rng(0)
+    harmful_noise = 0.3 * rng.standard_normal(prim.layout.shape)
+    useful_noise = 0.6 * (target - mean)  # noise along the correction: keep it
+    for noise, carried in ((harmful_noise, mean + correction), (useful_noise, None)):
+        learner = quadratic_learner(prim, target)
+        noisy = prim.layout.flatten(mean + noise)
+        learner.finish(
+            Sample(np.tile(noisy, (n, 1)), np.ones(n)),
+            advice_used=True,
+            final_weights=mean + noise + correction,
+        )
+        plan = learner.plan(rng)
+        assert plan.mode is RolloutMode.COACH
+        expected = mean + noise + correction if carried is None else carried
+        np.testing.assert_allclose(plan.weights, expected)
 
 
 def test_a_correction_that_changes_nothing_turns_guidance_off_without_a_penalty():

@@ -26,7 +26,10 @@ a robot):
   correction to w^[k] alone made the guided roll-out re-run the mean, which
   the person then often found on target (52-64 % of guided roll-outs
   applied nothing, a wasted roll-out each and a zero-noise sample that
-  dilutes the PI² step).
+  dilutes the PI² step). But the PS noise ε_m is not the person's choice:
+  where the model rates w^[k] + Δw better than w^[k] + ε_m + Δw, the
+  correction is carried without the noise (``_carried``), so that PI² does
+  not move the mean onto a noise vector only because a correction rode on it.
 * PS exploration noise anneals by PS roll-outs: each update advances the
   noise schedule by the share of its new roll-outs that explored by noise.
 * Advice must earn its roll-out (our addition, so that bad advice costs at
@@ -176,6 +179,8 @@ class HybridLearner:
         )
         corrected = not np.array_equal(sample.params[0], end)  # advice changed the weights
         judged = corrected and self.config.max_suspension > 0
+        if judged and not sample.guided and self.policy_cost is not None:
+            end = self._carried(sample.params[0], end)
         verdict = self._judge(sample, end) if judged else Verdict.UNJUDGED
         self._batch.append(sample)
         if verdict is Verdict.HARMFUL:
@@ -203,6 +208,24 @@ class HybridLearner:
         self._batch = []
         self._carry = None  # Alg. 4 line 2: a new iteration starts from w^[k]
         return True
+
+    def _carried(self, noisy: FloatArray, end: FloatArray) -> FloatArray:
+        """The weights a PS roll-out's corrections Δw = end − noisy are carried with.
+
+        The person corrected the noisy roll-out they saw, so Δw fits w^[k] + ε_m best
+        — but carried from there, the guided roll-out repeats its parent's PS noise
+        ε_m. It is the best sample of its batch (the model already rated it better
+        than w^[k]), PI² puts most of the update's weight on it, and w^[k+1] takes
+        ε_m whole, where Policy Search alone averages the noise of several elites.
+        The noise in directions the via point does not care about stays in the
+        mean as acceleration cost, which late Policy Search removes slowly: the
+        hybrid ended with a higher final cost than PS alone under a wrong teacher
+        (10 DoF, +0.3·10⁻²). So Δw goes to whichever of w^[k] + ε_m and w^[k] the
+        model rates better with it (then judged as before: against the roll-out the
+        person saw, and against w^[k]).
+        """
+        from_mean = self.updater.mean + (end - noisy)
+        return from_mean if self._cost_of(from_mean) < self._cost_of(end) else end
 
     def _judge(self, sample: Sample, end: FloatArray) -> Verdict:
         """What did this roll-out's corrections do to the policy it ran?"""
