@@ -53,6 +53,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -88,6 +89,10 @@ class HybridConfig:
     # a correction must cut the model cost by this share to be worth a guided roll-out: PS
     # noise moves it by tens of %, a press credited past the movement's end by < 0.5 %
     min_gain: float = 0.01
+    # where a PS roll-out's corrections Δw are carried from (``_carried``): "better" of the
+    # two below on the model; "rollout" (w^[k] + ε_m + Δw) or "mean" (w^[k] + Δw) always —
+    # the two fixed rules are kept for the comparison in bench/viapoint_carry.py
+    carry_from: Literal["better", "rollout", "mean"] = "better"
 
     def __post_init__(self) -> None:
         if self.rollouts_per_update < 2:
@@ -98,6 +103,8 @@ class HybridConfig:
             raise ParameterError("max_suspension must be >= 0")
         if not 0.0 <= self.min_gain < 1.0:
             raise ParameterError("min_gain must satisfy 0 <= min_gain < 1")
+        if self.carry_from not in ("better", "rollout", "mean"):
+            raise ParameterError("carry_from must be 'better', 'rollout' or 'mean'")
 
 
 @dataclass(frozen=True)
@@ -224,8 +231,13 @@ class HybridLearner:
         model rates better with it (then judged as before: against the roll-out the
         person saw, and against w^[k]).
         """
+        rule = self.config.carry_from
+        if rule == "rollout":
+            return end
         from_mean = self.updater.mean + (end - noisy)
-        return from_mean if self._cost_of(from_mean) < self._cost_of(end) else end
+        if rule == "mean" or self._cost_of(from_mean) < self._cost_of(end):
+            return from_mean
+        return end
 
     def _judge(self, sample: Sample, end: FloatArray) -> Verdict:
         """What did this roll-out's corrections do to the policy it ran?"""
