@@ -61,6 +61,10 @@ class Variant:
     duration: float = 3.0
     e_factor: float = 1.0
     ideal: bool = False
+    # credit from the person's slowest reaction up to the pen (ages 0 … delay_max), not only
+    # the stretch the person looked at: the stretch drawn since then is corrected too, and a
+    # part of the correction lands on the path still to be drawn (bench/letters_reach.py)
+    credit_to_pen: bool = False
 
 
 VARIANTS = (
@@ -71,6 +75,8 @@ VARIANTS = (
     Variant("e x 2", e_factor=2.0),
     Variant("ideal person", ideal=True),
     Variant("ideal person, held key", press_interval=0.05, ideal=True),
+    Variant("credit up to the pen", credit_to_pen=True),
+    Variant("credit up to the pen, taps every 0.1 s", press_interval=0.1, credit_to_pen=True),
 )
 PEOPLE = 3  # of bench/letters.py's 5 participants (the sweep is 7 variants × 8 tasks each)
 
@@ -95,8 +101,10 @@ def person_for(who: Participant, v: Variant) -> Person:
 def coach_config(who: Participant, v: Variant, person: Person, e: float) -> CoachConfig:
     if v.ideal:  # the learner knows the constant delay exactly
         d = person.reaction_median
-        return CoachConfig(error_magnitude=e, delay_min=d - 0.02, delay_max=d + 0.02)
-    return coach_for(who, "person", e)
+        config = CoachConfig(error_magnitude=e, delay_min=d - 0.02, delay_max=d + 0.02)
+    else:
+        config = coach_for(who, "person", e)
+    return replace(config, delay_min=0.0) if v.credit_to_pen else config
 
 
 def run_job(v: Variant, kind: str, what: str, i: int, who: Participant, episodes: int) -> dict:
@@ -223,6 +231,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument(
+        "--only",
+        action="append",
+        metavar="VARIANT",
+        help="run only this variant (repeatable); the other variants' runs are kept from "
+        "OUT/results.json",
+    )
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -234,17 +249,29 @@ def main(argv: list[str] | None = None) -> int:
     letters = REFINE[:1] if args.quick else REFINE
     pairs = [] if args.quick else [f"{a}->{b}" for a, b in REUSE]
     variants = VARIANTS[:2] if args.quick else VARIANTS
+    kept: list[dict] = []
+    if args.only:
+        unknown = set(args.only) - {v.name for v in VARIANTS}
+        if unknown:
+            ap.error(f"unknown variant(s): {', '.join(sorted(unknown))}")
+        previous = args.out / "results.json"
+        if previous.exists():
+            kept = [r for r in json.loads(previous.read_text())["results"]]
+            kept = [r for r in kept if r["variant"] not in args.only]
+        run_now = tuple(v for v in variants if v.name in args.only)
+    else:
+        run_now = variants
     episodes = 3 if args.quick else EPISODES
     jobs = [
         (v.name, kind, what, i)
-        for v in variants
+        for v in run_now
         for kind, items in (("refine", letters), ("reuse", pairs))
         for what in items
         for i in range(n_people)
     ]
     jobs.sort(key=lambda j: -next(v.duration for v in variants if v.name == j[0]))
     spec = {
-        "variants": [asdict(v) for v in variants],
+        "variants": [asdict(v) for v in run_now],
         "people": n_people,
         "jobs": jobs,
         "episodes": episodes,
@@ -253,19 +280,24 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     results = run_workers(__file__, spec, args.out / ".jobs.json", args.workers, "letter limits")
     wall = time.perf_counter() - t0
-    summary = summarise(results, variants)
+    results = kept + results
+    present = {r["variant"] for r in results}
+    summary = summarise(results, tuple(v for v in variants if v.name in present))
     md = table(summary)
     header = (
         f"Letters, what it would take: planar arm, {n_people} people, {len(letters)} letters"
-        f"{' + ' + ', '.join(pairs) if pairs else ''}, {episodes} episodes, {len(results)} runs "
-        f"in {wall:.0f} s on {args.workers} workers (load average "
-        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())}).\n\n"
+        f"{' + ' + ', '.join(pairs) if pairs else ''}, {episodes} episodes, "
+        f"{len(results) - len(kept)} runs in {wall:.0f} s on {args.workers} workers (load average "
+        f"{', '.join(f'{x:.1f}' for x in os.getloadavg())})"
+        + (f"; {len(kept)} runs of the other variants kept from before" if kept else "")
+        + ".\n\n"
     )
     doc = {
         "benchmark": "letters_limits",
         "episodes": episodes,
         "people": n_people,
         "wall_time_s": wall,
+        "runs_kept_from_before": len(kept),
         "machine": {"cpus": os.cpu_count(), "load_average": list(os.getloadavg())},
         "summary": summary,
         "results": results,
