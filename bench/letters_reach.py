@@ -18,8 +18,9 @@ Cases: the letters' refinement (6 letters × 3 participants of
 same with the credit window reaching up to the pen (ages 0 … the person's
 slowest reaction: the stretch drawn since the person looked gets the
 correction too), and the via-point task (2 and 10 DoF, the default person,
-a COACH roll-out of the initial policy), whose DMP integrates a correction
-of the past forcing into the state it moves on with.
+a COACH roll-out of the initial policy): the person judges the tip at the
+via time (0.3 s) and reacts 0.35-0.5 s later, when the 0.5 s movement is
+over, so its corrections can only be seen in the next roll-out.
 Writes ``bench/results/letters/reach/{results.json, table.md}``.
 """
 
