@@ -121,7 +121,8 @@ def test_a_daemon_restart_mid_rollout_gets_the_roll_out_offered_again(learner):
 
 def test_a_press_during_a_ps_rollout_corrects_its_end_weights_not_the_movement(learner):
     """Alg. 4 in the learner process: the PS movement stays pure; the next roll-out starts
-    from the weights it ran plus the correction, if the model says the correction helped."""
+    from the correction — on the weights it ran or on w^[k], whichever the model rates
+    better — if the model says the correction helped."""
     from dataclasses import replace
 
     from coachd.learning.hybrid import RolloutMode
@@ -146,8 +147,10 @@ def test_a_press_during_a_ps_rollout_corrects_its_end_weights_not_the_movement(l
     service._tick()
     assert service.learner.rollouts == 1
     cost = service._policy_cost
-    helped = cost(corrected) < 0.99 * min(cost(start), cost(service.learner.mean_weights))
+    mean = service.learner.mean_weights  # no update yet: w^[0]
+    carried = min((corrected, mean + (corrected - start)), key=cost)
+    helped = cost(carried) < 0.99 * min(cost(start), cost(mean))
     nxt = service.plan
     assert nxt.mode is (RolloutMode.COACH if helped else RolloutMode.POLICY_SEARCH)
     if helped:
-        np.testing.assert_allclose(nxt.weights, corrected)
+        np.testing.assert_allclose(nxt.weights, carried)
