@@ -16,6 +16,11 @@ participants, letters and seeds, and records the error after every episode:
 * an ideal person: a constant reaction delay known exactly to the learner
   (window ±20 ms), a 0.1 % threshold, no wrong presses, lapses or fatigue,
   always engaged — alone and with a held key.
+* the credit reaching up to the pen (ages 0 … the person's slowest
+  reaction), so that a part of each correction lands on the path still to
+  be drawn and the person can see it within the episode
+  (``bench/letters_reach.py``: 0 % of a correction does as benchmarked) —
+  alone and with taps every 0.1 s.
 
 Nothing here is tuned: every variant is a fixed point chosen before the run.
 Writes ``bench/results/letters/limits/{results.json, table.md, limits.png}``.
