@@ -22,8 +22,8 @@ a robot):
   roll-out, and its sample stays a pure PS sample), but the corrections are
   applied to the weights it ran, [w_m]_T = w^[k] + ε_m + Δw, and the next,
   guided roll-out starts from them — as after a COACH roll-out (line 6).
-  The person judged the noisy roll-out it saw, not the mean: carrying the
-  correction to w^[k] alone made the guided roll-out re-run the mean, which
+  The person judged the noisy roll-out it saw, not the mean: starting the
+  guided roll-out from the unchanged w^[k] made it re-run the mean, which
   the person then often found on target (52-64 % of guided roll-outs
   applied nothing, a wasted roll-out each and a zero-noise sample that
   dilutes the PI² step). But the PS noise ε_m is not the person's choice:
