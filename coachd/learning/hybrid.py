@@ -133,6 +133,7 @@ class HybridLearner:
         self.suspended_until = 0  # no guided roll-out before this many updates
         self._carry: FloatArray | None = None
         self._mean_cost_at, self._mean_cost_value = -1, 0.0  # cache of the mean's model cost
+        self._costs: dict[bytes, float] = {}  # model costs evaluated in this ``finish``
         self._batch: list[Sample] = []
         self._reused: list[Sample] = []
 
@@ -177,6 +178,7 @@ class HybridLearner:
                 f"sample has {sample.params.shape[1]} parameters, policy has {self.layout.size}"
             )
         self.rollouts += 1
+        self._costs.clear()
         end = (
             sample.params[-1]
             if final_weights is None
@@ -258,8 +260,13 @@ class HybridLearner:
         return Verdict.HELPED if helped else Verdict.HARMFUL
 
     def _cost_of(self, flat: FloatArray) -> float:
+        """The model cost of these weights, each evaluated once per ``finish`` (a model
+        roll-out can be a physics simulation)."""
         assert self.policy_cost is not None
-        return self.policy_cost(self.layout.unflatten(flat))
+        key = flat.tobytes()
+        if key not in self._costs:
+            self._costs[key] = self.policy_cost(self.layout.unflatten(flat))
+        return self._costs[key]
 
     def _mean_cost(self) -> float:
         """The model cost of w^[k], once per update."""
