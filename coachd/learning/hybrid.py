@@ -224,8 +224,8 @@ class HybridLearner:
         The person corrected the noisy roll-out they saw, so Δw fits w^[k] + ε_m best
         — but carried from there, the guided roll-out repeats its parent's PS noise
         ε_m. It is the best sample of its batch (the model already rated it better
-        than w^[k]), PI² puts most of the update's weight on it, and w^[k+1] takes
-        ε_m whole, where Policy Search alone averages the noise of several elites.
+        than w^[k]), PI² puts up to all of the update's weight on it, and w^[k+1] takes
+        ε_m, where Policy Search alone averages the noise of several elites.
         The noise in directions the via point does not care about stays in the
         mean as acceleration cost, which late Policy Search removes slowly: the
         hybrid ended with a higher final cost than PS alone under a wrong teacher
