@@ -22,11 +22,14 @@ a robot):
   roll-out, and its sample stays a pure PS sample), but the corrections are
   applied to the weights it ran, [w_m]_T = w^[k] + ε_m + Δw, and the next,
   guided roll-out starts from them — as after a COACH roll-out (line 6).
-  The person judged the noisy roll-out it saw, not the mean: carrying the
-  correction to w^[k] alone made the guided roll-out re-run the mean, which
+  The person judged the noisy roll-out it saw, not the mean: starting the
+  guided roll-out from the unchanged w^[k] made it re-run the mean, which
   the person then often found on target (52-64 % of guided roll-outs
   applied nothing, a wasted roll-out each and a zero-noise sample that
-  dilutes the PI² step).
+  dilutes the PI² step). But the PS noise ε_m is not the person's choice:
+  where the model rates w^[k] + Δw better than w^[k] + ε_m + Δw, the
+  correction is carried without the noise (``_carried``), so that PI² does
+  not move the mean onto a noise vector only because a correction rode on it.
 * PS exploration noise anneals by PS roll-outs: each update advances the
   noise schedule by the share of its new roll-outs that explored by noise.
 * Advice must earn its roll-out (our addition, so that bad advice costs at
@@ -50,6 +53,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -85,6 +89,10 @@ class HybridConfig:
     # a correction must cut the model cost by this share to be worth a guided roll-out: PS
     # noise moves it by tens of %, a press credited past the movement's end by < 0.5 %
     min_gain: float = 0.01
+    # where a PS roll-out's corrections Δw are carried from (``_carried``): "better" of the
+    # two below on the model; "rollout" (w^[k] + ε_m + Δw) or "mean" (w^[k] + Δw) always —
+    # the two fixed rules are kept for the comparison in bench/viapoint_carry.py
+    carry_from: Literal["better", "rollout", "mean"] = "better"
 
     def __post_init__(self) -> None:
         if self.rollouts_per_update < 2:
@@ -95,6 +103,8 @@ class HybridConfig:
             raise ParameterError("max_suspension must be >= 0")
         if not 0.0 <= self.min_gain < 1.0:
             raise ParameterError("min_gain must satisfy 0 <= min_gain < 1")
+        if self.carry_from not in ("better", "rollout", "mean"):
+            raise ParameterError("carry_from must be 'better', 'rollout' or 'mean'")
 
 
 @dataclass(frozen=True)
@@ -123,6 +133,7 @@ class HybridLearner:
         self.suspended_until = 0  # no guided roll-out before this many updates
         self._carry: FloatArray | None = None
         self._mean_cost_at, self._mean_cost_value = -1, 0.0  # cache of the mean's model cost
+        self._costs: dict[bytes, float] = {}  # model costs evaluated in this ``finish``
         self._batch: list[Sample] = []
         self._reused: list[Sample] = []
 
@@ -167,6 +178,7 @@ class HybridLearner:
                 f"sample has {sample.params.shape[1]} parameters, policy has {self.layout.size}"
             )
         self.rollouts += 1
+        self._costs.clear()
         end = (
             sample.params[-1]
             if final_weights is None
@@ -176,6 +188,8 @@ class HybridLearner:
         )
         corrected = not np.array_equal(sample.params[0], end)  # advice changed the weights
         judged = corrected and self.config.max_suspension > 0
+        if judged and not sample.guided and self.policy_cost is not None:
+            end = self._carried(sample.params[0], end)
         verdict = self._judge(sample, end) if judged else Verdict.UNJUDGED
         self._batch.append(sample)
         if verdict is Verdict.HARMFUL:
@@ -204,6 +218,29 @@ class HybridLearner:
         self._carry = None  # Alg. 4 line 2: a new iteration starts from w^[k]
         return True
 
+    def _carried(self, noisy: FloatArray, end: FloatArray) -> FloatArray:
+        """The weights a PS roll-out's corrections Δw = end − noisy are carried with.
+
+        The person corrected the noisy roll-out they saw, so Δw fits w^[k] + ε_m best
+        — but carried from there, the guided roll-out repeats its parent's PS noise
+        ε_m. It is the best sample of its batch (the model already rated it better
+        than w^[k]), PI² puts up to all of the update's weight on it, and w^[k+1] takes
+        ε_m, where Policy Search alone averages the noise of several elites.
+        The noise in directions the via point does not care about stays in the
+        mean as acceleration cost, which late Policy Search removes slowly: the
+        hybrid ended with a higher final cost than PS alone under a wrong teacher
+        (10 DoF, +0.3·10⁻²). So Δw goes to whichever of w^[k] + ε_m and w^[k] the
+        model rates better with it (then judged as before: against the roll-out the
+        person saw, and against w^[k]).
+        """
+        rule = self.config.carry_from
+        if rule == "rollout":
+            return end
+        from_mean = self.updater.mean + (end - noisy)
+        if rule == "mean" or self._cost_of(from_mean) < self._cost_of(end):
+            return from_mean
+        return end
+
     def _judge(self, sample: Sample, end: FloatArray) -> Verdict:
         """What did this roll-out's corrections do to the policy it ran?"""
         if self.policy_cost is not None:
@@ -223,8 +260,13 @@ class HybridLearner:
         return Verdict.HELPED if helped else Verdict.HARMFUL
 
     def _cost_of(self, flat: FloatArray) -> float:
+        """The model cost of these weights, each evaluated once per ``finish`` (a model
+        roll-out can be a physics simulation)."""
         assert self.policy_cost is not None
-        return self.policy_cost(self.layout.unflatten(flat))
+        key = flat.tobytes()
+        if key not in self._costs:
+            self._costs[key] = self.policy_cost(self.layout.unflatten(flat))
+        return self._costs[key]
 
     def _mean_cost(self) -> float:
         """The model cost of w^[k], once per update."""
