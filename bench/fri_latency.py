@@ -11,8 +11,10 @@ roll-outs back to back. The robot runs as a robot would: a process of its
 own, SCHED_FIFO 80 where permitted (a controller is real-time), on a CPU of
 its own (the daemon, SCHED_FIFO 70, on another), with the driver's socket
 options. Latency is what the robot sees: monitoring message sent → command
-arrived (the kernel's stamp); the daemon's own response time (packet in →
-reply out, its robot-clocked lateness) comes from its timing record. When
+arrived (the kernel's stamp); the daemon's own response time (its
+robot-clocked lateness: from when the datagram was there for a waiting daemon —
+its kernel arrival stamp, or the receive call if later — to the reply sent) and
+its wake-up delay come from its timing record. When
 the daemon's session ends, the robot is switched off (SIGTERM) and reports.
 Writes ``results.json`` and ``table.md`` to ``--out`` (default
 ``bench/results/fri``).
