@@ -42,7 +42,7 @@ from pathlib import Path
 
 import numpy as np
 
-from coachd.bus.messages import Advice, Policy, PolicyAck, State
+from coachd.bus.messages import Advice, AdviceResult, Policy, PolicyAck, State
 from coachd.bus.session import open_bus
 from coachd.config.loader import resolve
 from coachd.daemon.setup import bus_config
@@ -130,13 +130,15 @@ def measure_latency(
     latencies: list[float] = []
     learner_ms: list[float] = []  # advice put → corrected policy put by the learner
     daemon_ms: list[float] = []  # the learner's corrected policy put → the daemon's ack
+    credited_ms: list[float] = []  # advice put → the learner's answer (COACH update done)
+    answered_to_policy_ms: list[float] = []  # the learner's answer → its corrected policy put
     policy_put: dict[int, float] = {}
     lost = 0
     try:
         dims = learning_setup(PROFILE[0]).dims
         bus_cfg = bus_config(resolve(PROFILE[0]).profile, endpoint)  # its robot name, too
         with open_bus(bus_cfg, "client", dims) as bus:
-            box = bus.mailbox(State, Policy, PolicyAck)
+            box = bus.mailbox(State, Policy, PolicyAck, AdviceResult)
             state: State | None = None
             corrections: set[int] = set()
             sign = 1
@@ -156,13 +158,19 @@ def measure_latency(
                 t_put = time.time()
                 bus.send(Advice(h=np.full(dims.n_task, sign, np.int8), pressed_at=t_put))
                 got = None
+                answered = None
                 end = time.monotonic() + 0.1
                 while got is None and time.monotonic() < end:
                     m = box.get(0.01)
-                    if isinstance(m, Policy) and m.correction:
+                    if isinstance(m, AdviceResult) and m.pressed_at == t_put:
+                        answered = m.stamp  # sent by the learner right after its COACH update
+                        credited_ms.append((m.stamp - t_put) * 1e3)
+                    elif isinstance(m, Policy) and m.correction:
                         corrections.add(m.version)
                         learner_ms.append((m.stamp - t_put) * 1e3)
                         policy_put[m.version] = m.stamp
+                        if answered is not None:
+                            answered_to_policy_ms.append((m.stamp - answered) * 1e3)
                     elif isinstance(m, PolicyAck) and m.accepted and m.version in corrections:
                         got = m
                         if m.version in policy_put:
@@ -181,6 +189,10 @@ def measure_latency(
     daemon["unanswered_advice"] = lost
     daemon["advice_to_learner_policy_ms"] = _pct(learner_ms) if learner_ms else None
     daemon["policy_to_ack_ms"] = _pct(daemon_ms) if daemon_ms else None
+    daemon["advice_to_learner_answer_ms"] = _pct(credited_ms) if credited_ms else None
+    daemon["learner_answer_to_policy_ms"] = (
+        _pct(answered_to_policy_ms) if answered_to_policy_ms else None
+    )
     return latencies, daemon
 
 
@@ -247,6 +259,10 @@ def planning_stages(jobs: int = 30) -> dict:
     return out
 
 
+def _scaled(d: dict | None, unit: float) -> dict | None:
+    return None if not d else {k: (v * unit if k != "n" else v) for k, v in d.items()}
+
+
 def _pct(x: list[float]) -> dict[str, float]:
     a = np.asarray(x)
     return {
@@ -303,6 +319,11 @@ def main() -> None:
             "unanswered_advice": d1["unanswered_advice"],
             "advice_to_learner_policy_ms": d1["advice_to_learner_policy_ms"],
             "policy_to_ack_ms": d1["policy_to_ack_ms"],
+            "advice_to_learner_answer_ms": d1["advice_to_learner_answer_ms"],
+            "learner_answer_to_policy_ms": d1["learner_answer_to_policy_ms"],
+            "policy_put_to_taken_ms": _scaled(
+                (d1.get("bus_io") or {}).get("correction_put_to_taken_us"), 1e-3
+            ),
             "planning_ms": d1.get("planning"),
             "latency_run": {k: d1[k] for k in ("timing", "bus_io", "rollouts", "fault")},
             "flood_run": {
@@ -360,13 +381,35 @@ def render(res: dict) -> str:
         [pmm(r["advice_to_learner_policy_ms"]) for r in runs.values()],
     )
     line(
+        "… advice put → the learner's answer (bus, COACH update) (ms)",
+        [pmm(r.get("advice_to_learner_answer_ms")) for r in runs.values()],
+    )
+    line(
+        "… the learner's answer → its policy put (journal, encoding) (ms)",
+        [pmm(r.get("learner_answer_to_policy_ms")) for r in runs.values()],
+    )
+    line(
         "of which learner's policy put → daemon's ack (ms)",
         [pmm(r.get("policy_to_ack_ms")) for r in runs.values()],
     )
     line(
-        "daemon: planning a correction, submit → ready (ms)",
+        "… policy put → taken by the loop (bus, wait for the cycle) (ms)",
+        [pmm(r.get("policy_put_to_taken_ms")) for r in runs.values()],
+    )
+    line(
+        "… planning a correction, submit → ready (ms)",
         [pmm(r.get("planning_ms")) for r in runs.values()],
     )
+    from coachd.daemon.planner import THREAD_STAGES
+
+    for stage in THREAD_STAGES:
+        line(
+            f"… … planner thread: {stage.replace('_', ' ')} (ms)",
+            [
+                pmm(((r.get("planning_ms") or {}).get("thread_stages_ms") or {}).get(stage))
+                for r in runs.values()
+            ],
+        )
     for run, label in (("latency_run", "latency run"), ("flood_run", "flood run")):
         bus = [r[run]["bus_io"] for r in runs.values()]
         line(

@@ -79,6 +79,8 @@ def run_condition(
     )
     if fifo:
         cmd += ["--realtime-priority", "80", "--lock-memory"]
+    else:  # a daemon started by hand runs SCHED_FIFO 50 unless told 0
+        cmd += ["--realtime-priority", "0"]
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
     finally:
@@ -161,12 +163,19 @@ def table(rows: list[dict]) -> str:
         stages = " · ".join(
             f"{s50[k]:.0f}/{s99[k]:.0f}" for k in ("executor", "filter", "gate", "write")
         )
-        sched = "FIFO" if any("SCHED_FIFO priority" in n for n in r["realtime"]) else "normal"
+        sched = (
+            "FIFO" if any(n.startswith("SCHED_FIFO priority") for n in r["realtime"]) else "normal"
+        )
+        if sched == "FIFO" and not r.get("fifo_requested", True):
+            sched = "FIFO (normal requested)"  # results of a run before the fix of this label
         own = f"{t.get('work_excl_write_p50_us', float('nan')):.0f} / " + (
             f"{t.get('work_excl_write_p99_us', float('nan')):.0f}"
         )
         end = "ran to time" if r["fault"] is None else f"FAULT: {r['fault']}"
         causes = ", ".join(f"{k} {v}" for k, v in t.get("miss_causes", {}).items() if v) or "–"
+        chance = t.get("steal_chance", float("nan"))
+        if chance == chance:  # not NaN: some misses were the hypervisor's
+            causes += f" (chance {100 * chance:.1f} %)"
         wake = (
             f"{t.get('wake_late_p99_us', float('nan')):.0f} / "
             f"{t.get('wake_late_max_us', float('nan')):.0f} · "
@@ -240,10 +249,16 @@ def main(argv: list[str] | None = None) -> int:
         "alone ('write' includes the MuJoCo step; with the compiled kernel 'executor' is the "
         "plan interpolation and Ruckig and gate are inside the one call); 'own work' is each "
         "cycle's work minus its driver write. 'Missed because' classifies each missed deadline "
-        "(coachd.daemon.timing.CycleStats.causes): woken_late = the pacing sleep ended half a "
-        "period or more late (the kernel did not run the SCHED_FIFO thread: another real-time "
-        "thread, or the hypervisor had the CPU), gil_wait = woken in time but waited for the "
-        "GIL, stall = every stage of the cycle before slow at once (the CPU taken away "
+        "(coachd.daemon.timing.CycleStats.miss_report): hypervisor = the steal time the "
+        "hypervisor took from the loop's CPU in the miss's window (a period before its "
+        "deadline to 20 ms after the cycle began; /proc/stat per CPU, sampled every 4 ms, "
+        "in 10 ms ticks) was at least its lateness — in brackets, the chance of as much "
+        "steal on one CPU in any window as long (every miss, with its evidence, is in "
+        "results.json: timing.misses); woken_late = the pacing sleep ended half a "
+        "period or more late, with no such steal seen (the kernel did not run the thread: "
+        "another real-time thread, or a pause the 10 ms ticks did not show), gil_wait = "
+        "woken in time but waited for the GIL, stall = every stage of the cycle before "
+        "slow at once (the CPU taken away "
         "mid-cycle), overrun = the cycle before ran long in one part (ours), slack_work = "
         "planning in the slack ran past the deadline. Steal: CPU time the hypervisor gave to "
         "other guests during the run (/proc/stat, both CPUs). Load avg: the 1-minute load "

@@ -175,3 +175,25 @@ def test_a_robot_with_its_own_inverse_kinematics_keeps_the_python_planner() -> N
     assert not planner.compiled
     iiwa = build_core(sim_setup(resolve("sim-iiwa"), pace=False)).executor.planner
     assert iiwa.compiled_unsupported() is None and iiwa.compiled
+
+
+def test_each_ik_sample_is_seeded_on_the_line_through_the_two_before_it(monkeypatch) -> None:
+    """Seeded by extrapolation, a smooth Cartesian path takes one DLS step per sample (from the
+    last solution alone it took two on most samples), in both planners."""
+    from coachd.robots import kinematics
+
+    ref, comp, w0 = planners("sim-iiwa")
+    w = w0 + np.random.default_rng(3).normal(0.0, 0.01, w0.shape)
+    n = comp.primitive.n_samples
+    keep = n // 3
+    plan(comp, w, keep)
+    samples, steps = comp._report[12], comp._report[11]
+    assert samples == n - keep - 1
+    assert steps <= 1.1 * samples, (steps, samples)
+    solves = []  # the Python planner's DLS steps: one small solve each
+    solve_small = kinematics._solve_small
+    monkeypatch.setattr(
+        kinematics, "_solve_small", lambda a, e: solves.append(1) or solve_small(a, e)
+    )
+    plan(ref, w, keep)
+    assert len(solves) <= 1.1 * samples, (len(solves), samples)

@@ -105,3 +105,55 @@ def test_the_pacer_tells_a_wait_for_the_gil_from_a_late_wake_up():
     # (up to the switch interval): the wait is told as such, not as a late wake-up
     assert max(waits) > 100_000, waits
     assert pacer.woke_late_ns >= 0
+
+
+def test_a_miss_the_hypervisors_steal_covers_is_told_as_its():
+    from coachd.daemon.timing import StealMonitor
+
+    period, ms = 2_000_000, 1_000_000
+    stats = CycleStats(0.002, capacity=64)
+    quiet = np.array([10, 20, 30, 40, 50], dtype=np.int64)
+    t = 1_000 * ms  # the clock when the run began
+    for k in range(50):
+        stats.record(0, 150, t + k * period, quiet)
+    late = 3 * ms
+    # three late wake-ups, on CPU 1: at 200 ms, 400 ms and 600 ms into the run
+    for at in (200, 400, 600):
+        stats.record(late, 150, t + at * ms, quiet, wake_ns=late, cpu=1)
+    # steal (10 ms ticks) sampled every 4 ms: CPU 1 lost a tick right after the first miss,
+    # CPU 0 (not the loop's) one after the second, and nothing near the third
+    times = t + np.arange(0, 800 * ms, 4 * ms)
+    steal = np.zeros((times.size, 2), dtype=np.int64)
+    steal[times >= t + 204 * ms, 1] += 1
+    steal[times >= t + 404 * ms, 0] += 1
+    monitor = StealMonitor.from_samples(times, steal, 10 * ms, "recorded")
+    s = stats.summary(monitor)
+    assert {k: v for k, v in s.miss_causes.items() if v} == {"hypervisor": 1, "woken_late": 2}
+    assert [m["cause"] for m in s.misses] == ["hypervisor", "woken_late", "woken_late"]
+    assert s.misses[0]["steal_in_window_ms"] == [0.0, 10.0]
+    assert s.misses[1]["steal_in_window_ms"] == [10.0, 0.0]
+    assert 0.0 < s.steal_chance < 0.2  # one tick per CPU in 0.8 s: rare in a 25 ms window
+    # without steal samples the same misses are classed as before
+    assert stats.summary().miss_causes["woken_late"] == 3
+
+
+def test_the_steal_sampler_reads_each_cpus_steal_time():
+    import os
+    import time
+
+    import pytest
+
+    pytest.importorskip("coachd_native")
+    from coachd.daemon.timing import StealMonitor
+
+    monitor = StealMonitor(capacity=64)
+    if not monitor.sampling:
+        pytest.skip(monitor.description)  # no per-CPU steal in /proc/stat here
+    time.sleep(0.1)
+    monitor.stop()
+    t, steal = monitor._rows()
+    assert t.size >= 3 and (np.diff(t) > 0).all()  # its thread sampled on its own
+    assert (steal[:, : os.cpu_count()] >= 0).all() and (np.diff(steal, axis=0) >= 0).all()
+    stolen = monitor.stolen_ns(int(t[0]), int(t[-1]))
+    assert stolen is not None and stolen.shape == (steal.shape[1],)
+    assert monitor.stolen_ns(int(t[0]) - 1, int(t[-1])) is None  # before its first sample

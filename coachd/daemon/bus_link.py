@@ -129,6 +129,10 @@ class BusLink:
         # per-iteration cost of poll + publish, preallocated (bench: bus I/O per cycle)
         self.io_ns = np.zeros(timing_capacity, dtype=np.int64)
         self.io_count = 0
+        # per correction taken: its sender's put → this loop taking it (the bus's delivery
+        # plus the wait for the next cycle's poll), µs (bench: where advice latency goes)
+        self.taken_us = np.zeros(4096)
+        self.taken_count = 0
         self._t_poll = 0
         core.on_rollout = self._on_rollout
 
@@ -246,6 +250,11 @@ class BusLink:
                 f"a correction needs an executing roll-out ({self.core.phase})",
             )
             return
+        if newest.correction:
+            self.taken_us[self.taken_count % self.taken_us.size] = (
+                time.time() - newest.stamp
+            ) * 1e6
+            self.taken_count += 1
         try:
             self.core.submit_policy(newest.weights, newest.version)
         except CoachdError as exc:  # ParameterError
@@ -392,15 +401,25 @@ class BusLink:
     def _on_rollout(self, record: RolloutRecord) -> None:
         self._finished.append(record)
 
-    def io_summary(self) -> dict[str, float]:
+    def io_summary(self) -> dict[str, float | dict[str, float]]:
         n = min(self.io_count, self.io_ns.size)
         if n == 0:
             return {"iterations": 0}
         us = self.io_ns[:n] / 1e3
         p50, p99 = np.percentile(us, [50, 99])
-        return {
+        out: dict[str, float | dict[str, float]] = {
             "iterations": n,
             "p50_us": float(p50),
             "p99_us": float(p99),
             "max_us": float(us.max()),
         }
+        k = min(self.taken_count, self.taken_us.size)
+        if k:
+            taken = self.taken_us[:k]
+            out["correction_put_to_taken_us"] = {
+                "n": k,
+                "p50": float(np.percentile(taken, 50)),
+                "p99": float(np.percentile(taken, 99)),
+                "max": float(taken.max()),
+            }
+        return out

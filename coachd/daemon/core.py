@@ -56,7 +56,14 @@ from coachd.daemon.realtime import (
     restore_normal_scheduling,
 )
 from coachd.daemon.record import RolloutRecord
-from coachd.daemon.timing import PLANNED, SWAPPED, CycleStats, Pacer, TimingSummary
+from coachd.daemon.timing import (
+    PLANNED,
+    SWAPPED,
+    CycleStats,
+    Pacer,
+    StealMonitor,
+    TimingSummary,
+)
 from coachd.drivers.base import Clocking, Driver, JointState, Lifecycle, LifecycleError
 from coachd.errors import CoachdError
 from coachd.safety.gate import SafetyGate
@@ -155,6 +162,7 @@ class DaemonCore:
         self._cycle_start_ns = 0
         self._cycle_end_ns = 0
         self._latency = CpuLatencyHold()
+        self.steal: StealMonitor | None = None  # the hypervisor's steal, while paced
         self._starved = 0  # cycles in a row with no slack for planning
         self._requests: deque[str] = deque(maxlen=8)
         self._stop_requested = False  # applied ahead of every queued request
@@ -257,6 +265,8 @@ class DaemonCore:
             self.executor.planner.set_thread_priority(max(prio - 1, 1))
         if self.config.pace:
             notes.append(self._latency.hold(0))
+            self.steal = StealMonitor()  # its thread runs at normal priority, never the GIL
+            notes.append(f"hypervisor steal: {self.steal.description}")
         gc.collect()
         gc.freeze()  # everything allocated so far is never scanned again
         gc.disable()
@@ -270,6 +280,8 @@ class DaemonCore:
         return notes
 
     def close(self) -> None:
+        if self.steal is not None:
+            self.steal.stop()  # its samples stay for the timing summary
         gc.enable()
         gc.unfreeze()
         self._latency.release()
@@ -285,7 +297,7 @@ class DaemonCore:
             i += 1
 
     def timing(self) -> TimingSummary:
-        return self.stats.summary()
+        return self.stats.summary(self.steal)
 
     @property
     def last_record(self) -> RolloutRecord | None:
@@ -415,7 +427,15 @@ class DaemonCore:
             flags |= SWAPPED
         pacer = self.pacer
         self.stats.record(
-            lateness, work, t0, stamps, flags, pacer.woke_late_ns, pacer.gil_wait_ns, between
+            lateness,
+            work,
+            t0,
+            stamps,
+            flags,
+            pacer.woke_late_ns,
+            pacer.gil_wait_ns,
+            between,
+            pacer.wake_cpu,
         )
         if self.stats.consecutive_misses >= self.config.max_consecutive_misses:
             self.gate.fault(

@@ -1,7 +1,8 @@
 """Planning: a parameter set → a previewed joint plan, outside the control cycle.
 
 A job rolls the primitive out at its own sampling (vectorised), solves IK
-along the path for Cartesian primitives (seeded sample to sample), previews
+along the path for Cartesian primitives (each sample seeded by extrapolating
+the two before it), previews
 the whole horizon against the limits and the workspace, and fits the
 playback polynomials. It is a generator that yields after every small unit
 of work (one rollout, one IK round of one sample, a chunk of FK), so the
@@ -57,7 +58,7 @@ try:
     from coachd_native import PLAN_REPORT_SIZE, PathPlanner
 except ImportError:  # not built: only the Python planner (loop.kernel: reference)
     PathPlanner = None
-    PLAN_REPORT_SIZE = 16
+    PLAN_REPORT_SIZE = 18
 
 log = logging.getLogger("coachd.daemon.planner")
 
@@ -71,9 +72,12 @@ IK_SEED_ITERATIONS = 100  # the first sample of a roll-out, from the start pose
 # coachd_native.PathPlanner: job states, and the slots of its report
 _RUNNING, _DONE, _REFUSED, _CANCELLED = 1, 2, 3, 4
 _R_STAGE_NS = slice(13, 16)  # ns in: the samples' IK (or FK), the spline, the preview + fit
+_R_THREAD_START, _R_THREAD_END = 16, 17  # the clock (ns) when its thread took / ended the job
 # the stages of a job, for the benchmarks: ``Planner.stage_ns`` holds the last job's, wall
 # clock in ns (with work in the slack, waiting for the next slack included)
 STAGES = ("rollout", "kinematics", "spline", "preview", "fit")
+# a job in the planner's thread, from its submit to the loop taking the plan (the benchmarks)
+THREAD_STAGES = ("submit_to_launch", "launch_to_thread", "thread_work", "done_to_taken")
 _WAIT = object()  # yielded by a job that waits for the planner's thread: stop for this cycle
 
 
@@ -113,6 +117,10 @@ class Planner:
         self.stage_ns = np.zeros(len(STAGES), dtype=np.int64)  # the last job's stages
         self.job_ns = np.zeros(4096, dtype=np.int64)  # submit → ready or refused, per job
         self.jobs = 0
+        # per job in the planner's thread, ns in each of THREAD_STAGES
+        self.thread_ns = np.zeros((4096, len(THREAD_STAGES)), dtype=np.int64)
+        self.thread_jobs = 0
+        self._launched = 0  # the clock when this job was handed to the thread (0: it was not)
         n = primitive.n_samples
         self._rhs = np.zeros((n, nj + nt))
         # the Thomas algorithm's c' for diagonal 4 and off-diagonals 1 (the same for any
@@ -181,14 +189,31 @@ class Planner:
         """Plan with the Python reference again (tests compare two cycles over equal plans)."""
         self._native = None
 
-    def summary(self) -> dict[str, float]:
+    def summary(self) -> dict:
         """Jobs so far and their submit → ready (or refused) times in ms: the exit record's."""
         n = min(self.jobs, self.job_ns.size)
         if n == 0:
             return {"jobs": 0}
         ms = self.job_ns[:n] / 1e6
         p50, p99 = np.percentile(ms, [50, 99])
-        return {"jobs": self.jobs, "p50": float(p50), "p99": float(p99), "max": float(ms.max())}
+        out: dict = {
+            "jobs": self.jobs,
+            "p50": float(p50),
+            "p99": float(p99),
+            "max": float(ms.max()),
+        }
+        k = min(self.thread_jobs, self.thread_ns.shape[0])
+        if k:  # where a job in the planner's thread spent its time
+            stages = self.thread_ns[:k] / 1e6
+            out["thread_stages_ms"] = {
+                name: {
+                    "p50": float(np.percentile(stages[:, c], 50)),
+                    "p99": float(np.percentile(stages[:, c], 99)),
+                    "max": float(stages[:, c].max()),
+                }
+                for c, name in enumerate(THREAD_STAGES)
+            }
+        return out
 
     @property
     def compiled(self) -> bool:
@@ -227,6 +252,7 @@ class Planner:
             if self._native is not None:
                 self._native.cancel()  # its thread stops at the next sample; the new job waits
         self._in_thread = False  # what the thread finishes from now on is this job's
+        self._launched = 0
         plan = self._free(base)
         self._building = plan
         self._job_version = int(version)
@@ -267,7 +293,18 @@ class Planner:
             self.work(None)
 
     def _done(self, refused: PreviewRejected | None) -> None:
-        took = time.perf_counter_ns() - self._job_started
+        now = time.perf_counter_ns()
+        took = now - self._job_started
+        if self._launched:
+            r = self._report
+            start, end = int(r[_R_THREAD_START]), int(r[_R_THREAD_END])
+            row = self.thread_ns[self.thread_jobs % self.thread_ns.shape[0]]
+            row[0] = self._launched - self._job_started
+            row[1] = start - self._launched
+            row[2] = end - start
+            row[3] = now - end
+            self.thread_jobs += 1
+            self._launched = 0
         seconds = took * 1e-9
         self.last_seconds = seconds
         self.job_ns[self.jobs % self.job_ns.size] = took
@@ -366,6 +403,12 @@ class Planner:
                 begin = first
             for i in range(begin, n):
                 target = pos[i, nj:]
+                if i >= 2:  # seeded on the line through the two samples before (one DLS step
+                    # then usually reaches the tolerance; from the last sample alone, two)
+                    np.multiply(pos[i - 1, :nj], 2.0, out=seed)
+                    seed -= pos[i - 2, :nj]
+                    np.minimum(seed, kin.upper, out=seed)
+                    np.maximum(seed, kin.lower, out=seed)
                 for _ in range(IK_ROUNDS):
                     err = kin.ik_step_into(target, seed, IK_ROUND, tol=IK_TOL)
                     yield
@@ -412,6 +455,7 @@ class Planner:
             preview,
         )
         if self._threaded and self._until is not None:
+            self._launched = time.perf_counter_ns()
             native.launch()
             self._in_thread = True
             while (state := native.poll()) == _RUNNING:

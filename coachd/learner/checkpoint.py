@@ -101,9 +101,11 @@ def load_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
 class CorrectionJournal:
     """Append-only log of COACH corrections between two checkpoints.
 
-    A correction must be durable before it is published (whatever the daemon
-    acknowledges survives a crash), and rewriting the whole checkpoint takes
-    milliseconds; appending one framed record and ``fdatasync`` takes ~0.1 ms.
+    A correction is written before it is published (whatever the daemon
+    acknowledges survives a crash of the learner) and synced to disk while it
+    travels (the learner handles the daemon's ack only after the sync:
+    ``append(sync=False)``, publish, ``sync()``); rewriting the whole checkpoint
+    takes milliseconds, appending one framed record and ``fdatasync`` ~0.1–1 ms.
     Frame: little-endian u32 length, u32 CRC-32, msgpack payload. A torn last
     frame (a crash mid-write) fails its length or CRC and is ignored.
     Every full checkpoint empties the journal.
@@ -118,7 +120,9 @@ class CorrectionJournal:
         except OSError as exc:
             raise _oserror(self.path, "open the correction journal", exc) from None
 
-    def append(self, record: dict[str, Any]) -> None:
+    def append(self, record: dict[str, Any], *, sync: bool = True) -> None:
+        """Append one record; ``sync=False`` leaves the ``fdatasync`` to :meth:`sync` (the
+        frame is in the kernel's page cache: it survives the process, not the machine)."""
         payload = msgpack.packb(record, use_bin_type=True)
         frame = struct.pack("<II", len(payload), zlib.crc32(payload)) + payload
         end: int | None = None
@@ -127,12 +131,20 @@ class CorrectionJournal:
             written = os.write(self._fd, frame)
             if written != len(frame):
                 raise OSError(28, "No space left on device (short write)")
-            os.fdatasync(self._fd)
+            if sync:
+                os.fdatasync(self._fd)
         except OSError as exc:
             if end is not None:
                 with contextlib.suppress(OSError):
                     os.ftruncate(self._fd, end)  # no torn frame left behind
             raise _oserror(self.path, "append to the correction journal", exc) from None
+
+    def sync(self) -> None:
+        """Make what was appended durable on disk."""
+        try:
+            os.fdatasync(self._fd)
+        except OSError as exc:
+            raise _oserror(self.path, "sync the correction journal", exc) from None
 
     def clear(self) -> None:
         try:

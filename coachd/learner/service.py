@@ -412,8 +412,13 @@ class LearnerService:
             return
         self.version += 1
         plan.versions[self.version] = plan.weights.copy()
-        self._journal(plan, added=self.version)  # durable before the daemon can ack it
+        # written before it is published (a crash of this process cannot lose it), and on
+        # disk before this thread handles the daemon's ack: the fdatasync (0.4 ms, more with
+        # the disk busy) runs while the policy travels and is planned, not before it leaves
+        self._journal(plan, added=self.version, sync=False)
         self._send_policy(plan, correction=True)
+        if self._journal_file is not None:
+            self._journal_file.sync()
 
     def _send_policy(self, plan: _Plan, *, correction: bool) -> None:
         self.bus.send(
@@ -665,7 +670,7 @@ class LearnerService:
 
     # -- checkpoint -----------------------------------------------------------------------
 
-    def _journal(self, plan: _Plan, added: int | None) -> None:
+    def _journal(self, plan: _Plan, added: int | None, *, sync: bool = True) -> None:
         if self.checkpoint_path is None:
             return
         if self._journal_file is None:
@@ -678,7 +683,8 @@ class LearnerService:
                 "weights": pack_array(plan.weights),
                 "nu": pack_array(self.coach.model.nu) if self.coach is not None else None,
                 "corrections": plan.corrections,
-            }
+            },
+            sync=sync,
         )
 
     def _replay_journal(self) -> None:

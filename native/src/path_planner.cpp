@@ -1,6 +1,6 @@
 // Planning a parameter set's joint plan outside the control cycle: IK along the Cartesian
-// path (seeded sample to sample), the clamped cubic spline through the samples, the
-// whole-horizon safety preview (NaN/Inf, joint window, velocity, workspace by FK) and the
+// path (each sample seeded by extrapolating the two before it), the clamped cubic spline
+// through the samples, the whole-horizon safety preview (NaN/Inf, joint window, velocity, workspace by FK) and the
 // quintic playback coefficients. The same numbers as coachd.daemon.planner's Python
 // generator (the reference; tests hold them together), done in C++.
 //
@@ -42,7 +42,8 @@ enum Report : int {
     R_IK_STEPS = 11,             // DLS steps taken
     R_SAMPLES = 12,              // samples solved (IK) or evaluated (FK)
     R_NS_SAMPLES = 13, R_NS_SPLINE = 14, R_NS_PREVIEW = 15,  // ns spent in each stage
-    REPORT_SIZE = 16
+    R_THREAD_START = 16, R_THREAD_END = 17,  // steady clock (ns) the thread took / ended the job
+    REPORT_SIZE = 18
 };
 
 }  // namespace
@@ -64,7 +65,7 @@ class PathPlanner {
         for (auto* a : {&upper, &q_min, &q_max, &v_max}) check_len(*a, nj_, "joint vector");
         if (workspace_min.shape(0) != 3 || workspace_max.shape(0) != 3)
             throw std::invalid_argument("workspace: 3 values");
-        if (report.shape(0) != REPORT_SIZE) throw std::invalid_argument("report: 16 values");
+        if (report.shape(0) != REPORT_SIZE) throw std::invalid_argument("report: 18 values");
         auto copy = [](const Vec& a) { return std::vector<double>(a.data(), a.data() + a.shape(0)); };
         lower_ = copy(lower), upper_ = copy(upper), q_min_ = copy(q_min), q_max_ = copy(q_max);
         v_max_ = copy(v_max), times_ = copy(times);
@@ -198,7 +199,9 @@ class PathPlanner {
                 applied_.store(rc == 0 ? want : -1);
                 current = want;  // not retried: a refusal stays a refusal
             }
+            report_.data()[R_THREAD_START] = static_cast<double>(now_ns());
             const int s = work(0);
+            report_.data()[R_THREAD_END] = static_cast<double>(now_ns());
             state_.store(s, std::memory_order_release);
             in_thread_.store(false, std::memory_order_release);
         }
@@ -245,6 +248,7 @@ class PathPlanner {
                 if (out_of_time()) return RUNNING;
                 const size_t i = next_;
                 if (cartesian_) {
+                    if (i >= 2) extrapolate(i);
                     solve(pos_ + i * width_ + nj_, sample_steps_, false);
                     write_joints(i);
                 } else {
@@ -291,6 +295,15 @@ class PathPlanner {
         return DONE;
     }
 
+    // the seed of sample i: the line through the two samples before it (a smooth path moves
+    // on about as it did: one DLS step then usually suffices, against two from the last one)
+    void extrapolate(size_t i) {
+        const double* p1 = pos_ + (i - 1) * width_;
+        const double* p2 = pos_ + (i - 2) * width_;
+        for (size_t k = 0; k < nj_; ++k)
+            q_[k] = np_max(np_min(2.0 * p1[k] - p2[k], upper_[k]), lower_[k]);
+    }
+
     void write_joints(size_t i) {
         for (size_t k = 0; k < nj_; ++k) pos_[i * width_ + k] = q_[k], seed_[k] = q_[k];
     }
@@ -301,22 +314,28 @@ class PathPlanner {
     }
 
     // -- IK (coachd.robots.kinematics.Kinematics.ik / ik_step_into) -------------------
-    // the residual and its Jacobian at q_; returns the residual's norm
-    double residual(const double* target) {
-        pinocchio::computeJointJacobians(model_, data_, q_);
+    // the residual at q_ (and with jacobian, its Jacobian); returns the residual's norm.
+    // Without the Jacobian only the forward kinematics run: the same placements, so the
+    // same residual, for the check after a step that usually ends the sample.
+    double residual(const double* target, bool jacobian) {
+        if (jacobian)
+            pinocchio::computeJointJacobians(model_, data_, q_);
+        else
+            pinocchio::forwardKinematics(model_, data_, q_);
         pinocchio::updateFramePlacement(model_, data_, fid_);
         const pinocchio::SE3& oMf = data_.oMf[fid_];
-        pinocchio::getFrameJacobian(model_, data_, fid_, pinocchio::LOCAL_WORLD_ALIGNED, jac_);
+        if (jacobian)
+            pinocchio::getFrameJacobian(model_, data_, fid_, pinocchio::LOCAL_WORLD_ALIGNED, jac_);
         for (size_t r = 0; r < nt_; ++r) {
             e_[r] = target[r] - oMf.translation()[axes_[r]];
-            j_.row(r) = jac_.row(axes_[r]);
+            if (jacobian) j_.row(r) = jac_.row(axes_[r]);
         }
         if (has_orientation_) {
             const Eigen::Matrix3d rot = held_ * oMf.rotation().transpose();
             const Eigen::Vector3d lg = pinocchio::log3(rot);
             for (int r = 0; r < 3; ++r) {
                 e_[nt_ + r] = w_ * lg[r];
-                j_.row(nt_ + r) = jac_.row(3 + r) * w_;
+                if (jacobian) j_.row(nt_ + r) = jac_.row(3 + r) * w_;
             }
         }
         return std::sqrt(e_.dot(e_));
@@ -326,9 +345,11 @@ class PathPlanner {
     // seed: Kinematics.ik (a linear solve of any size); else ik_step_into's small solver.
     void solve(const double* target, int64_t max_steps, bool seed) {
         double* rep = report_.data();
+        double err = residual(target, true);
+        bool have_jacobian = true;
         for (int64_t it = 0;; ++it) {
-            const double err = residual(target);
             if (err < tol_ || it == max_steps) break;
+            if (!have_jacobian) residual(target, true);  // at the same q_: the same residual
             a_.noalias() = j_ * j_.transpose();
             for (size_t d = 0; d < rows_; ++d) a_(d, d) += lam2_;
             solve_small(seed);
@@ -339,6 +360,8 @@ class PathPlanner {
             for (size_t k = 0; k < nj_; ++k)
                 q_[k] = np_max(np_min(q_[k] + dq_[k], upper_[k]), lower_[k]);
             rep[R_IK_STEPS] += 1.0;
+            err = residual(target, false);
+            have_jacobian = false;
         }
     }
 
