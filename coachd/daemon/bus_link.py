@@ -1,9 +1,12 @@
 """The daemon's side of the bus, driven by the control loop itself (no threads).
 
 Per cycle: :meth:`BusLink.poll` right after the robot state is read
-(``DaemonCore.on_cycle_start``: commands, policy versions and the
+(``DaemonCore.on_cycle_start``: commands, planning outcomes and the
 learner's liveliness, all from RingChannels with ``try_recv``; whatever
-arrived during the pacing sleep is applied in this cycle), and
+arrived during the pacing sleep is applied in this cycle),
+:meth:`BusLink.poll_policies` in the slack before it (``DaemonCore.on_slack``:
+a parameter set is decoded there, not in a cycle, and its planning starts
+in that same slack rather than one after the next cycle), and
 :meth:`BusLink.publish` after the cycle (state every ``state_every``
 cycles, events on transitions, the roll-out record when one ended, policy
 acks). State is best effort and never blocks; what must arrive goes through
@@ -134,7 +137,9 @@ class BusLink:
         self.taken_us = np.zeros(4096)
         self.taken_count = 0
         self._t_poll = 0
+        self._t_slack = 0
         core.on_rollout = self._on_rollout
+        core.on_slack = self.poll_policies
 
     # -- before the cycle ---------------------------------------------------------
 
@@ -170,16 +175,6 @@ class BusLink:
                 log.info("command %s from %s", cmd.name, cmd.sender)
                 action(core)
         self._take_outcomes()
-        policies = self._policies.poll(64)
-        if policies:
-            self._supersede(policies)
-        now = time.monotonic()
-        if (self._pending and now >= self._next_preview) or (
-            self._deferred is not None and core.phase is Phase.ARMED
-        ):
-            if self._pending:
-                self._next_preview = now + PREVIEW_INTERVAL
-            self._take_policy()
         if (
             self.auto
             and self._plan_pending
@@ -194,6 +189,22 @@ class BusLink:
         elif self.auto and not self._armed_once and core.settled and self._count % 100 == 0:
             core.arm()  # only until it first worked: after a fault, re-arming is the operator's
         self._t_poll = time.perf_counter_ns() - t0
+
+    def poll_policies(self) -> None:
+        """In the slack before a cycle: take the newest parameter set to plan."""
+        t0 = time.perf_counter_ns()
+        core = self.core
+        policies = self._policies.poll(64)
+        if policies:
+            self._supersede(policies)
+        now = time.monotonic()
+        if (self._pending and now >= self._next_preview) or (
+            self._deferred is not None and core.phase is Phase.ARMED
+        ):
+            if self._pending:
+                self._next_preview = now + PREVIEW_INTERVAL
+            self._take_policy()
+        self._t_slack = time.perf_counter_ns() - t0
 
     def _supersede(self, policies: list[Policy]) -> None:
         """Keep each sender's newest; answer (a few of) the others as superseded."""
@@ -361,7 +372,8 @@ class BusLink:
             )
         self._count += 1
         i = self.io_count % self.io_ns.size
-        self.io_ns[i] = self._t_poll + time.perf_counter_ns() - t0
+        self.io_ns[i] = self._t_poll + self._t_slack + time.perf_counter_ns() - t0
+        self._t_slack = 0
         self.io_count += 1
 
     def _state(self) -> State:

@@ -3,11 +3,12 @@
 One :meth:`DaemonCore.cycle`, in this order:
 
 0. planning in the slack: before a self-clocked cycle sleeps to its
-   deadline (a robot-clocked one blocks for its packet), a parameter set
-   that arrived is planned in small units of work until shortly before the
-   deadline (:mod:`coachd.daemon.planner`) — never inside the cycle's budget;
+   deadline (a robot-clocked one blocks for its packet), the bus link takes
+   a parameter set that arrived (``on_slack``) and it is planned in small
+   units of work until shortly before the deadline
+   (:mod:`coachd.daemon.planner`) — never inside the cycle's budget;
 1. read the robot state (self-clocked drivers: after pacing to the deadline);
-2. apply what the operator or the learner queued (command, parameter set) —
+2. apply what the operator or the learner queued (command, planning outcome) —
    the bus link polls its inboxes here, so whatever arrived during the
    pacing sleep is used in this very cycle; a finished plan is swapped in;
 3. executor: interpolate the plan at this cycle's plan time → joint target;
@@ -137,6 +138,9 @@ class DaemonCore:
         self.on_rollout = on_rollout
         # called each cycle after the robot state is read, before requests are applied
         self.on_cycle_start: Callable[[], None] | None = None
+        # called before each cycle's slack planning (the bus link takes parameter sets there:
+        # decoding one is no cycle's work, and its planning starts in that same slack)
+        self.on_slack: Callable[[], None] | None = None
         # a simulated scene reset at each roll-out's first cycle (the ball of ball-in-a-cup
         # steadied, as a person does between tries); None for every real arm
         self._scene_reset: Callable[[], None] | None = getattr(driver, "begin_rollout", None)
@@ -322,6 +326,8 @@ class DaemonCore:
 
     def _plan_in_slack(self) -> int:
         """(0) Planning in the time this cycle would otherwise sleep or block."""
+        if self.on_slack is not None:
+            self.on_slack()
         planner = self.executor.planner
         if not planner.busy:
             return 0

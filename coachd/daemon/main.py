@@ -218,6 +218,7 @@ def run_daemon(
 def _stop_to_standstill(core: DaemonCore, link: BusLink | None = None) -> dict[str, object]:
     """A controlled stop: ramp down with Ruckig, then stop commanding. Returns what it took."""
     core.on_cycle_start = None  # take nothing new from the bus while stopping
+    core.on_slack = None
     stopped_from = core.phase.value
     if core.phase in (Phase.MOVING_TO_START, Phase.EXECUTING, Phase.SETTLING):
         core.stop()

@@ -372,7 +372,10 @@ class Planner:
         plan.weights[:] = w
         plan.latest_version = version
         stages[0] = clock() - mark
-        yield
+        if not (native is not None and self._threaded and self._until is not None):
+            yield
+        # else the hand-over to the planner's thread follows in the same unit: it costs a few
+        # µs, and a roll-out that used up this slack would otherwise wait for the next one
         mark = clock()
         pos, vel, acc = plan.pos, plan.vel, plan.acc
         if native is not None:
