@@ -176,6 +176,9 @@ def table(rows: list[dict]) -> str:
         chance = t.get("steal_chance", float("nan"))
         if chance == chance:  # not NaN: some misses were the hypervisor's
             causes += f" (chance {100 * chance:.1f} %)"
+        expected = t.get("steal_expected_shown", float("nan"))
+        if expected == expected and t["missed_deadlines"]:
+            causes += f"; {expected:.1f} hypervisor expected if all late wake-ups were"
         wake = (
             f"{t.get('wake_late_p99_us', float('nan')):.0f} / "
             f"{t.get('wake_late_max_us', float('nan')):.0f} · "
@@ -253,8 +256,10 @@ def main(argv: list[str] | None = None) -> int:
         "hypervisor took from the loop's CPU in the miss's window (a period before its "
         "deadline to 20 ms after the cycle began; /proc/stat per CPU, sampled every 4 ms, "
         "in 10 ms ticks) was at least its lateness — in brackets, the chance of as much "
-        "steal on one CPU in any window as long (every miss, with its evidence, is in "
-        "results.json: timing.misses); woken_late = the pacing sleep ended half a "
+        "steal on one CPU in any window as long, and how many hypervisor misses to expect if "
+        "every late wake-up were a pause as long as its lateness (a pause of p ms moves the "
+        "10 ms counter with chance p/10); every miss, with its evidence, is in "
+        "results.json: timing.misses; woken_late = the pacing sleep ended half a "
         "period or more late, with no such steal seen (the kernel did not run the thread: "
         "another real-time thread, or a pause the 10 ms ticks did not show), gil_wait = "
         "woken in time but waited for the GIL, stall = every stage of the cycle before "

@@ -133,6 +133,7 @@ def test_a_miss_the_hypervisors_steal_covers_is_told_as_its():
     assert s.misses[0]["steal_in_window_ms"] == [0.0, 10.0]
     assert s.misses[1]["steal_in_window_ms"] == [10.0, 0.0]
     assert 0.0 < s.steal_chance < 0.2  # one tick per CPU in 0.8 s: rare in a 25 ms window
+    assert abs(s.steal_expected_shown - 3 * 0.3) < 1e-9  # 3 ms pauses: each shows w.p. 0.3
     # without steal samples the same misses are classed as before
     assert stats.summary().miss_causes["woken_late"] == 3
 

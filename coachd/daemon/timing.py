@@ -92,6 +92,10 @@ class TimingSummary:
     # window as long as a miss's holds as much steal on one CPU at any time of the run
     steal_sampling: str = ""
     steal_chance: float = float("nan")
+    # if every miss classed hypervisor or woken_late were a hypervisor pause as long as its
+    # lateness, how many of them the steal counter's ticks would be expected to show (a pause
+    # of p ms moves a 10 ms counter with chance p / 10): against the hypervisor count
+    steal_expected_shown: float = float("nan")
 
 
 STAGES = ("read", "executor", "filter", "gate", "write")
@@ -177,10 +181,12 @@ class CycleStats:
 
     def miss_report(
         self, steal: StealMonitor | None = None
-    ) -> tuple[dict[str, int], list[dict[str, object]], float]:
+    ) -> tuple[dict[str, int], list[dict[str, object]], float, float]:
         """Why each missed deadline (in the window kept) was missed: the counts, the first
-        MISS_EVIDENCE misses one by one, and the chance of the steal that made a miss
-        ``hypervisor`` in any window as long (NaN without steal samples).
+        MISS_EVIDENCE misses one by one, the chance of the steal that made a miss
+        ``hypervisor`` in any window as long, and how many hypervisor misses the steal
+        counter's resolution lets one expect if all the late wake-ups were pauses (NaN
+        without steal samples).
 
         Looked at in this order, for a cycle that started a period or more late:
 
@@ -208,12 +214,13 @@ class CycleStats:
         counts = dict.fromkeys(CAUSES, 0)
         evidence: list[dict[str, object]] = []
         if n == 0:
-            return counts, evidence, float("nan")
+            return counts, evidence, float("nan"), float("nan")
         half = self.period_ns // 2
         stages = self.stage_ns[:n]
         median = np.maximum(np.median(stages, axis=0), 1)
         ran = median > 1  # stages that run at all
         widths: list[int] = []
+        shown = 0.0  # expected hypervisor misses if every late wake-up were a pause
         steal_ticks: list[int] = []
         # in the order the cycles ran (the arrays are a ring once full)
         order = np.argsort(self.start_ns[:n], kind="stable")
@@ -249,6 +256,8 @@ class CycleStats:
             else:
                 cause = "other"
             counts[cause] += 1
+            if steal is not None and cause in ("hypervisor", "woken_late"):
+                shown += min(1.0, late / steal.tick_ns)
             if len(evidence) < MISS_EVIDENCE:
                 evidence.append(
                     {
@@ -266,7 +275,8 @@ class CycleStats:
         chance = float("nan")
         if steal is not None and widths:
             chance = steal.chance(int(np.median(widths)), int(min(steal_ticks)))
-        return counts, evidence, chance
+        expected = shown if steal is not None and steal.sampling_done else float("nan")
+        return counts, evidence, chance, expected
 
     def summary(self, steal: StealMonitor | None = None) -> TimingSummary:
         n = min(self.cycles, self.lateness_ns.size)
@@ -280,7 +290,7 @@ class CycleStats:
         own = np.percentile(work - stages[:, STAGES.index("write")], [50, 99])
         s50 = np.percentile(stages, 50, axis=0)
         s99 = np.percentile(stages, 99, axis=0)
-        counts, evidence, chance = self.miss_report(steal)
+        counts, evidence, chance, expected = self.miss_report(steal)
         flags = self.flags[:n]
         kinds = {
             "swapped": (flags & SWAPPED) != 0,
@@ -329,6 +339,7 @@ class CycleStats:
             evidence,
             steal.description if steal is not None else "not sampled",
             chance,
+            expected,
         )
 
 
@@ -342,7 +353,7 @@ class Pacer:
         self.deadline = 0
         self.woke_late_ns = 0  # the last wait: how late the kernel woke the thread
         self.gil_wait_ns = 0  # and how long it then waited for the GIL
-        self.wake_cpu = -1  # the CPU a wake-up half a period late or more happened on
+        self.wake_cpu = -1  # the CPU of a cycle (or wake-up) half a period late or more
         self._half = self.period_ns // 2
 
     def start(self) -> None:
@@ -368,6 +379,8 @@ class Pacer:
             pass
         now = clock()
         lateness = now - self.deadline
+        if lateness >= self._half and self.wake_cpu < 0 and current_cpu is not None:
+            self.wake_cpu = current_cpu()  # late after waking in time: taken away while spinning
         self.deadline += self.period_ns
         if lateness >= self.period_ns:
             # overran: skip the deadlines already passed rather than bursting to catch up
@@ -423,6 +436,15 @@ class StealMonitor:
     @property
     def sampling(self) -> bool:
         return self._sampler is not None
+
+    @property
+    def sampling_done(self) -> bool:
+        """Samples to judge by: taken by its thread, or given."""
+        return self._sampler is not None or self._recorded > 0
+
+    @property
+    def tick_ns(self) -> int:
+        return self._tick_ns
 
     def stop(self) -> None:
         if self._sampler is not None:
