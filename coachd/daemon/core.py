@@ -326,21 +326,29 @@ class DaemonCore:
 
     def _plan_in_slack(self) -> int:
         """(0) Planning in the time this cycle would otherwise sleep or block."""
-        if self.on_slack is not None:
-            self.on_slack()
         planner = self.executor.planner
-        if not planner.busy:
-            return 0
         if not self.config.pace:
+            if self.on_slack is not None:
+                self.on_slack()
+            if not planner.busy:
+                return 0
             planner.work(None)
             return PLANNED
         if self.driver.clocking is Clocking.SELF:
             until = self.pacer.deadline - self.pacer.spin_ns - self._reserve_ns
         else:  # the robot's next packet is due one period after the last one
             until = self._cycle_start_ns + self.pacer.period_ns - self._reserve_ns
-        # a loop with no slack at all still plans: one unit every 4th such cycle (≤ ~0.1 ms),
-        # or a policy would never arrive on an overloaded machine
-        self._starved += time.perf_counter_ns() >= until
+        # a loop with no slack at all still takes policies and plans: every 4th such cycle
+        # (one unit of planning, ≤ ~0.1 ms), or a policy would never arrive on an overloaded
+        # machine; with slack, a policy's decoding never eats into the next cycle
+        no_slack = time.perf_counter_ns() >= until
+        self._starved += no_slack
+        if self.on_slack is not None and (not no_slack or self._starved >= 4):
+            self.on_slack()
+        if not planner.busy:
+            if self._starved >= 4:
+                self._starved = 0
+            return 0
         planner.work(until, at_least=1 if self._starved >= 4 else 0)
         if self._starved >= 4:
             self._starved = 0
