@@ -158,3 +158,23 @@ def test_the_steal_sampler_reads_each_cpus_steal_time():
     stolen = monitor.stolen_ns(int(t[0]), int(t[-1]))
     assert stolen is not None and stolen.shape == (steal.shape[1],)
     assert monitor.stolen_ns(int(t[0]) - 1, int(t[-1])) is None  # before its first sample
+
+
+def test_the_kernels_preemption_model_is_read_where_the_kernel_tells_it():
+    from coachd.daemon.realtime import kernel_preemption, preemption_from
+
+    active = "none voluntary (full) lazy\n"
+    assert preemption_from(active, "preempt=none", "CONFIG_PREEMPT_NONE=y") == (
+        "full",
+        "sched/preempt",
+    )
+    assert preemption_from(None, "quiet preempt=voluntary ro", "CONFIG_PREEMPT_NONE=y") == (
+        "voluntary",
+        "kernel command line",
+    )
+    # a PREEMPT_DYNAMIC kernel booted without preempt=: its built-in default
+    config = "CONFIG_PREEMPT_BUILD=y\nCONFIG_PREEMPT_NONE=y\n# CONFIG_PREEMPT is not set\n"
+    assert preemption_from(None, "console=ttyS0 quiet", config) == ("none", "kernel config")
+    assert preemption_from(None, None, "CONFIG_PREEMPT_RT=y\n") == ("rt", "kernel config")
+    assert preemption_from(None, None, "# CONFIG_PREEMPT is not set\n") is None
+    assert kernel_preemption()  # one line, whatever this machine's kernel tells

@@ -54,6 +54,7 @@ from coachd.daemon.realtime import (
     CpuLatencyHold,
     current_realtime_priority,
     enable_realtime,
+    kernel_preemption,
     restore_normal_scheduling,
 )
 from coachd.daemon.record import RolloutRecord
@@ -271,6 +272,7 @@ class DaemonCore:
             notes.append(self._latency.hold(0))
             self.steal = StealMonitor()  # its thread runs at normal priority, never the GIL
             notes.append(f"hypervisor steal: {self.steal.description}")
+            notes.append(kernel_preemption())
         gc.collect()
         gc.freeze()  # everything allocated so far is never scanned again
         gc.disable()

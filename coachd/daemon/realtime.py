@@ -8,6 +8,13 @@ which is why an idle machine paced worse than a loaded one. Writing it needs
 root or CAP_SYS_ADMIN (or a udev rule for the device); where not permitted a
 note says so. Closing the file gives the setting back.
 
+The kernel's preemption model is told too (:func:`kernel_preemption`): with
+``none`` or ``voluntary`` (a ``PREEMPT_DYNAMIC`` kernel booted without
+``preempt=full``), a SCHED_FIFO thread woken by its timer still waits until
+whatever kernel code runs on its CPU (another process's system call, page
+fault or exit) reaches a preemption point — milliseconds on a busy machine,
+told by the timing as ``woken_late`` with no steal behind it.
+
 Logging from the loop's thread goes through a queue to a writer thread
 (:func:`queue_logging`): a record costs the cycle a queue put, never a
 write to stderr under SCHED_FIFO.
@@ -128,3 +135,62 @@ def current_realtime_priority() -> int | None:
 def restore_normal_scheduling() -> None:
     with contextlib.suppress(PermissionError, OSError):
         os.sched_setscheduler(0, os.SCHED_OTHER | _RESET_ON_FORK, os.sched_param(0))
+
+
+PREEMPTION_MODELS = ("none", "voluntary", "full", "lazy", "rt")
+
+
+def preemption_from(
+    sched_preempt: str | None, cmdline: str | None, config: str | None
+) -> tuple[str, str] | None:
+    """The preemption model, and where it was read, from the texts of
+    ``/sys/kernel/debug/sched/preempt`` (the active mode in brackets), ``/proc/cmdline``
+    (``preempt=``) and the kernel's build configuration, in that order; None if none tells."""
+    if sched_preempt:
+        for word in sched_preempt.split():
+            if word.startswith("(") and word.endswith(")") and word[1:-1] in PREEMPTION_MODELS:
+                return word[1:-1], "sched/preempt"
+    config = config or ""
+    if "CONFIG_PREEMPT_RT=y" in config:
+        return "rt", "kernel config"
+    if cmdline:
+        for arg in cmdline.split():
+            if arg.startswith("preempt=") and arg[8:] in PREEMPTION_MODELS:
+                return arg[8:], "kernel command line"
+    for option, model in (
+        ("CONFIG_PREEMPT_NONE=y", "none"),
+        ("CONFIG_PREEMPT_VOLUNTARY=y", "voluntary"),
+        ("CONFIG_PREEMPT_LAZY=y", "lazy"),
+        ("CONFIG_PREEMPT=y", "full"),
+    ):
+        if option in config:
+            return model, "kernel config"
+    return None
+
+
+def kernel_preemption() -> str:
+    """One line on the running kernel's preemption model, for the loop's notes."""
+
+    def read(path: str) -> str | None:
+        try:
+            if path.endswith(".gz"):
+                import gzip
+
+                with gzip.open(path, "rt") as f:
+                    return f.read()
+            with open(path) as f:
+                return f.read()
+        except OSError:
+            return None
+
+    config = read("/proc/config.gz") or read(f"/boot/config-{os.uname().release}")
+    found = preemption_from(read("/sys/kernel/debug/sched/preempt"), read("/proc/cmdline"), config)
+    if found is None:
+        return "kernel preemption model unknown (no sched/preempt, command line or config)"
+    model, source = found
+    if model in ("none", "voluntary"):
+        return (
+            f"kernel preemption: {model} ({source}): a real-time thread waits for the kernel "
+            "work on its CPU to yield (boot with preempt=full, or a PREEMPT_RT kernel)"
+        )
+    return f"kernel preemption: {model} ({source})"
