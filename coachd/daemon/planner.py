@@ -295,7 +295,7 @@ class Planner:
     def _done(self, refused: PreviewRejected | None) -> None:
         now = time.perf_counter_ns()
         took = now - self._job_started
-        if self._launched:
+        if self._launched and self._report.size > _R_THREAD_END:  # (an older build: 16 slots)
             r = self._report
             start, end = int(r[_R_THREAD_START]), int(r[_R_THREAD_END])
             row = self.thread_ns[self.thread_jobs % self.thread_ns.shape[0]]
