@@ -33,10 +33,15 @@ def test_pacer_skips_deadlines_it_overran_instead_of_bursting():
     pacer.start()
     pacer.wait()
     time.sleep(0.0105)  # five periods of work
+    due = pacer.deadline
     late = pacer.wait()
     assert late >= 4 * pacer.period_ns
-    # the next deadline is in the future again: no burst of back-to-back cycles
-    assert pacer.deadline > time.perf_counter_ns()
+    # the next deadline is the first one after the clock the wait read (due + late), on the
+    # same grid: no burst of back-to-back cycles (asserted against that reading, not against
+    # a later clock, which a busy machine can push past a deadline this close)
+    woke = due + late
+    assert woke < pacer.deadline <= woke + pacer.period_ns
+    assert (pacer.deadline - due) % pacer.period_ns == 0
 
 
 def test_stepper_velocity_and_acceleration_match_the_vectorised_rollout():
