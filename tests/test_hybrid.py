@@ -141,6 +141,57 @@ def test_a_correction_that_changes_nothing_turns_guidance_off_without_a_penalty(
     assert (learner.failed_guidance, learner.guidance_suspended) == (0, False)
 
 
+def line_learner(prim, cost_of_lambda, config):
+    """A task model that is a function of λ: w(λ) = target + λ·(w0 − target), the mean at λ = 1."""
+    target = prim.weights + 0.1
+    f_mean = float(np.sum((prim.weights - target) ** 2))
+
+    def cost(w):
+        return cost_of_lambda(np.sqrt(float(np.sum((np.asarray(w) - target) ** 2)) / f_mean))
+
+    def at(lam):
+        return target + lam * (prim.weights - target)
+
+    return HybridLearner(prim.layout, make_updater(prim, LearnerSettings()), config, cost), at
+
+
+def test_one_percent_better_of_a_negative_cost_is_lower_not_higher():
+    """A correction from a noisy start that ends worse than w^[k] is not "better" (signed cost)."""
+    prim = ViaPointTask(n_dofs=2).initial_primitive()
+    learner, at = line_learner(prim, lambda lam: 0.5 * lam**2 - 1.0, HybridConfig(10, 5))
+    n = prim.n_samples
+    start, end = at(np.sqrt(1.4)), at(np.sqrt(1.008))  # costs −0.30 → −0.496; w^[k]: −0.5
+    assert learner.policy_cost(end) > learner.policy_cost(learner.mean_weights)
+    flat = np.tile(prim.layout.flatten(start), (n, 1))
+    learner.finish(Sample(flat, np.full(n, -0.3 / n)), advice_used=True, final_weights=end)
+    assert learner.plan(np.random.default_rng(0)).mode is RolloutMode.POLICY_SEARCH
+
+
+@pytest.mark.parametrize("reference", ["relative", "exploration"])
+def test_a_small_real_gain_earns_guidance_when_it_beats_what_ps_gains(reference):
+    """Near a flat start (ball-in-a-cup from scratch) PS gains 0.02 %, a correction 0.2 %."""
+    prim = ViaPointTask(n_dofs=2).initial_primitive()
+    config = HybridConfig(10, 5, gain_reference=reference)
+    learner, at = line_learner(prim, lambda lam: 1.0 - 0.01 * (1.0 - lam**2), config)
+    n = prim.n_samples
+    for lam in (1.001, np.sqrt(0.98)):  # PS roll-outs: one a bit worse, one 0.02 % better
+        flat = np.tile(prim.layout.flatten(at(lam)), (n, 1))
+        cost = learner.policy_cost(at(lam))
+        learner.finish(Sample(flat, np.full(n, cost / n)), advice_used=False)
+    start = at(np.sqrt(0.99))  # PS noise, then a press: 0.01 % → 0.2 % better than w^[k]
+    end = at(np.sqrt(0.8))
+    flat = np.tile(prim.layout.flatten(start), (n, 1))
+    cost = learner.policy_cost(start)
+    learner.finish(Sample(flat, np.full(n, cost / n)), advice_used=True, final_weights=end)
+    plan = learner.plan(np.random.default_rng(0))
+    if reference == "relative":  # 0.2 % is below 1 % of the cost: left to PS
+        assert plan.mode is RolloutMode.POLICY_SEARCH
+    else:
+        assert plan.mode is RolloutMode.COACH
+        np.testing.assert_allclose(plan.weights, end)
+    assert (learner.failed_guidance, learner.guidance_suspended) == (0, False)
+
+
 def test_noise_anneals_by_policy_search_rollouts_only():
     task = ViaPointTask(n_dofs=2)
     prim, learner = learner_for(task)

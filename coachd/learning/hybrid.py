@@ -38,7 +38,9 @@ a robot):
   then for 2, 4, ... updates (at most ``max_suspension``) while corrections
   keep failing. Not ``min_gain`` better than both (*no gain*: e.g. a press
   credited past the movement's end, where the policy has no effect): not
-  carried, guidance off, no penalty. Better (*helped*): carried, and a
+  carried, guidance off, no penalty. With ``gain_reference="exploration"``
+  "better" means more than this update's PS roll-outs gained over w^[k]
+  (for a task whose cost has no natural zero). Better (*helped*): carried, and a
   suspension is lifted. Without a model, a guided roll-out's own cost is
   compared with the median of the samples the next update weighs. A
   person's useful corrections pass; a slow, wrong, random or over-eager one
@@ -50,6 +52,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -85,6 +88,13 @@ class HybridConfig:
     # a correction must cut the model cost by this share to be worth a guided roll-out: PS
     # noise moves it by tens of %, a press credited past the movement's end by < 0.5 %
     min_gain: float = 0.01
+    # what a correction's gain is measured against before it earns a guided roll-out:
+    # "relative" — min_gain × |the cost it beats| (a positive cost whose optimum is 0: the
+    # via-points, the letters); "exploration" — what this update's PS roll-outs gained over
+    # w^[k] (median, at least 0): a guided roll-out takes a PS roll-out's place, so it must
+    # promise more. For a cost without a natural zero, or nearly flat where learning starts
+    # (ball-in-a-cup: signed, eq. 10 second-order in the swing near a still policy)
+    gain_reference: Literal["relative", "exploration"] = "relative"
 
     def __post_init__(self) -> None:
         if self.rollouts_per_update < 2:
@@ -95,6 +105,10 @@ class HybridConfig:
             raise ParameterError("max_suspension must be >= 0")
         if not 0.0 <= self.min_gain < 1.0:
             raise ParameterError("min_gain must satisfy 0 <= min_gain < 1")
+        if self.gain_reference not in ("relative", "exploration"):
+            raise ParameterError(
+                f"gain_reference must be 'relative' or 'exploration', got {self.gain_reference!r}"
+            )
 
 
 @dataclass(frozen=True)
@@ -214,13 +228,25 @@ class HybridLearner:
             # mean w^[k] Policy Search explores around: a PS roll-out's noisy start is usually
             # worse than the mean, and a correction credited where the policy has no effect
             # (past the movement's end, where the DMP's gate has closed) changes nothing
-            bar = (1.0 - self.config.min_gain) * min(start_cost, self._mean_cost())
-            return Verdict.HELPED if end_cost < bar else Verdict.NO_GAIN
+            best = min(start_cost, self._mean_cost())
+            needed = self._needed_gain(sample, best)
+            return Verdict.HELPED if best - end_cost > needed else Verdict.NO_GAIN
         if not sample.guided:  # a PS roll-out's cost says nothing of corrections made after it
             return Verdict.UNJUDGED
         others = [s.total_cost for s in self._batch + self._reused]
         helped = not others or sample.total_cost <= float(np.median(others))
         return Verdict.HELPED if helped else Verdict.HARMFUL
+
+    def _needed_gain(self, sample: Sample, best: float) -> float:
+        """How much better than ``best`` a correction must make the policy (see HybridConfig)."""
+        if self.config.gain_reference == "relative":
+            # |best|: "1 % better" of a negative cost is a lower one, never a higher one
+            return self.config.min_gain * abs(best)
+        explored = [s for s in (*self._batch, sample) if not s.guided]
+        if not explored:
+            return 0.0
+        mean = self._mean_cost()
+        return max(0.0, float(np.median([mean - s.total_cost for s in explored])))
 
     def _cost_of(self, flat: FloatArray) -> float:
         assert self.policy_cost is not None
