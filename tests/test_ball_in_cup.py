@@ -100,6 +100,23 @@ def test_the_cost_does_not_depend_on_the_sampling_rate(v_up: float) -> None:
     assert cost(fine.resampled(120.0)).cost == pytest.approx(costs[1], abs=1e-3)
 
 
+def test_the_rollout_cost_sits_on_its_last_sample_for_policy_search() -> None:
+    """PI²'s cost-to-go must be the roll-out's cost at every step, whenever the ball peaked.
+
+    On the event's sample, an early-peaking ball (cost ~ +1, the worst) had a
+    cost-to-go of 0 — the best — at every later step.
+    """
+    task = BallInCupTask()
+    n = 211
+    early = ballistic(120.0, v_up=1.0, lateral=(0.0, 0.0))  # peaks at 0.1 s, under the rim
+    late = ballistic(120.0, v_up=3.6, lateral=(0.05, -0.03))  # crosses the rim at ~0.6 s
+    for path in (early, late):
+        steps, out = task.cost_of(path, n)
+        assert steps.step_costs[-1] == pytest.approx(out.cost)
+        assert np.count_nonzero(steps.step_costs) == 1
+        assert steps.total == pytest.approx(out.cost)
+
+
 def test_highest_point_refines_between_samples() -> None:
     path = ballistic(30.0, v_up=2.0, lateral=(0.0, 0.0))  # coarse: 33 ms between samples
     t_h, peak = highest_point(path)

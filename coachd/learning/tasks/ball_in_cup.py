@@ -31,9 +31,11 @@
   at its highest point t_h. Both moments are found between samples (linear
   interpolation of the crossing, a parabola through the three samples
   around the highest one — exact for a ball in free flight), so the same
-  movement costs the same at any sampling rate. The cost goes on the policy
-  sample nearest the event (the δ(t − t_c) of eq. 9; after the movement: on
-  the last sample). A ball that rose above the rim but had not come down by
+  movement costs the same at any sampling rate. The cost goes on the policy's
+  last sample: eq. 9-10 are one number for the whole movement (eq. 10 is a
+  maximum over it, and what comes after t_c or t_h can still change it — a
+  higher swing, an earlier crossing), so PI² weighs every step by the
+  roll-out's outcome. A ball that rose above the rim but had not come down by
   the end of the recording scores 0 (the boundary of both terms).
 * **Catch**: a separate event, the ball inside the cup at the end of the
   recording (centre within the inner radius and below the rim).
@@ -496,7 +498,11 @@ class BallInCupTask(Task):
     def cost_of(self, path: BallPath, n_samples: int) -> tuple[CostBreakdown, Outcome]:
         out = self.outcome(path)
         steps = np.zeros(n_samples)
-        i = min(round(out.event_time / self.dt), n_samples - 1)
+        # on the last sample, PI²'s cost-to-go S_t is the roll-out's cost at every step. On
+        # the event's sample, S_t = 0 after t_c or t_h: a roll-out whose ball peaked early
+        # (cost ~ +1, the worst) outranked every later-peaking one from there on, and from
+        # scratch PI² kept none of the swing the person had pumped up
+        i = n_samples - 1
         steps[i] = out.cost
         crossing = steps if out.term == "rim_crossing" else np.zeros(n_samples)
         height = steps if out.term != "rim_crossing" else np.zeros(n_samples)
