@@ -38,6 +38,9 @@ class LearnerSettings:
     updater: UpdaterName = "pi2"
     exploration_std: float = 0.1  # in the primitive's output units (rad), × weight_scale
     anneal_updates: int = 100
+    # PI²'s exploration: "anneal" — Schaal's schedule over anneal_updates; "adapt" — the
+    # reward-weighted step size of the samples (PI²-CMA per dimension, see PI2)
+    exploration: Literal["anneal", "adapt"] = "anneal"
     eliteness: float = 10.0
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     coach: CoachConfig = field(default_factory=lambda: CoachConfig(error_magnitude=0.2))
@@ -83,7 +86,8 @@ def make_updater(primitive: LinearPrimitive, settings: LearnerSettings) -> Polic
     noise = NoiseSchedule(tuple(std), anneal_updates=settings.anneal_updates)
     args = (primitive.layout, primitive.features, primitive.get_flat(), noise)
     if settings.updater == "pi2":
-        return PI2(*args, eliteness=settings.eliteness)
+        adapt = settings.exploration == "adapt"
+        return PI2(*args, eliteness=settings.eliteness, adapt_exploration=adapt)
     if settings.updater == "pibb":
         return PIBB(*args, eliteness=settings.eliteness)
     raise ParameterError(f"unknown updater {settings.updater!r}; use 'pi2' or 'pibb'")

@@ -13,6 +13,16 @@ Per update, for roll-outs k and samples t (cost-to-go S_{k,t} = Σ_{j≥t} r_{k,
    averaged with weights favouring early steps and the steps each basis
    function was active;
 5. θ ← θ + δθ, per output dimension (one shared cost).
+
+Exploration follows the noise schedule (Schaal's linear anneal), or, with
+``adapt_exploration``, the samples — PI² with covariance matrix adaptation
+(PI²-CMA, Stulp & Sigaud 2012), one covariance per output dimension over its
+basis weights: Σ_d ← (1 − λ)·Σ_d + λ·Σ_k P_k ε_{k,d} ε_{k,d}ᵀ, with P_k the
+episode-level eliteness of the noise-explored roll-outs (human-guided ones did
+not use the noise) and ε against the mean they explored around. Exploration
+widens along the directions the better roll-outs took and narrows where the
+best roll-outs are those nearest the mean; its eigenvalues never fall below
+(the schedule's floor × the initial std)².
 """
 
 from __future__ import annotations
@@ -39,6 +49,8 @@ class PI2:
         noise: NoiseSchedule,
         *,
         eliteness: float = 10.0,
+        adapt_exploration: bool = False,
+        adaptation_rate: float = 0.5,
     ):
         self.layout = layout
         self.features = as_finite_array("features", features, (None, layout.n_basis))
@@ -46,6 +58,11 @@ class PI2:
         self.noise = noise
         self._std = noise.std_per_dim(len(layout.dims))
         self.eliteness = check_positive("eliteness", eliteness)
+        self.adapt_exploration = bool(adapt_exploration)
+        self.adaptation_rate = check_range("adaptation_rate", adaptation_rate, 0.0, 1.0)
+        eye = np.eye(layout.n_basis)
+        self._cov = np.stack([s**2 * eye for s in self._std])  # (D, B, B), used when adapting
+        self._factor = np.stack([s * eye for s in self._std])  # Σ_d = F_d F_dᵀ
         g = self.features
         n = g.shape[0]
         self._g_norm2 = np.maximum(np.einsum("tb,tb->t", g, g), 1e-12)
@@ -73,6 +90,7 @@ class PI2:
             "mean": self._mean.copy(),
             "n_updates": np.array(self._n_updates),
             "noise_updates": np.array(self._noise_updates),
+            "exploration_cov": self._cov.copy(),
         }
 
     def load_state_arrays(self, state: dict[str, FloatArray]) -> None:
@@ -80,11 +98,20 @@ class PI2:
         self._n_updates = int(state["n_updates"])
         # checkpoints written before the schedule followed PS roll-outs: every update counted
         self._noise_updates = float(state.get("noise_updates", self._n_updates))
+        if "exploration_cov" in state:  # checkpoints from before the adaptation: unadapted
+            cov = as_finite_array("exploration_cov", state["exploration_cov"], self._cov.shape)
+            self._set_cov(cov)
 
     def exploration_std(self) -> FloatArray:
+        """Per output dimension (adapting: the rms over its basis weights)."""
+        if self.adapt_exploration:
+            return np.sqrt(np.einsum("dbb->d", self._cov) / self.layout.n_basis)
         return self._std * self.noise.factor(self._noise_updates)
 
     def exploration(self, rng: np.random.Generator) -> FloatArray:
+        if self.adapt_exploration:
+            z = rng.standard_normal((len(self.layout.dims), self.layout.n_basis))
+            return self._mean + self.layout.flatten(np.einsum("dij,dj->di", self._factor, z))
         std = np.repeat(self.exploration_std(), self.layout.n_basis)
         return self._mean + std * rng.standard_normal(self.layout.size)
 
@@ -107,7 +134,27 @@ class PI2:
         proj = np.einsum("kndb,nb->knd", eps, g) / self._g_norm2[None, :, None]
         dtheta_t = np.einsum("kn,knd,nb->ndb", prob, proj, g)  # Σ_k P M ε
         dtheta = np.einsum("ndb,nb->db", dtheta_t, self._time_weight)
+        if self.adapt_exploration:
+            self._adapt(samples, eps[:, 0])
         self._mean = self._mean + self.layout.flatten(dtheta)
         self._n_updates += 1
         self._noise_updates += exploration_share
         return self.mean
+
+    def _adapt(self, samples: Sequence[Sample], eps: FloatArray) -> None:
+        """Σ_d from the noise-explored samples' ε (K, D, B) around the mean they explored."""
+        explored = np.array([not s.guided for s in samples])
+        if explored.sum() < 2:
+            return
+        costs = np.array([s.total_cost for s in samples])[explored]
+        p = eliteness_weights(costs[:, None], self.eliteness)[:, 0]
+        e = eps[explored]
+        rate = self.adaptation_rate
+        self._set_cov((1 - rate) * self._cov + rate * np.einsum("k,kdi,kdj->dij", p, e, e))
+
+    def _set_cov(self, cov: FloatArray) -> None:
+        # K < B samples give a rank-deficient estimate: floor its eigenvalues (as PI-BB does)
+        vals, vecs = np.linalg.eigh(0.5 * (cov + np.swapaxes(cov, 1, 2)))
+        vals = np.maximum(vals, ((self.noise.floor * self._std) ** 2)[:, None])
+        self._cov = np.einsum("dij,dj,dkj->dik", vecs, vals, vecs)
+        self._factor = vecs * np.sqrt(vals)[:, None, :]
