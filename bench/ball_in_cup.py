@@ -75,7 +75,7 @@ class Condition:
 #: stops improving once it catches, the paper: after ~10).
 LENGTHS = {
     "demo": {"ps": 100, "hybrid": 60, "coach": 30},
-    "scratch": {"ps": 100, "hybrid": 40, "coach": 40},
+    "scratch": {"ps": 100, "hybrid": 60, "coach": 40},
 }
 
 
@@ -627,6 +627,8 @@ def main(argv: list[str] | None = None) -> int:
         },
         "settings": {
             "exploration_std_m": settings.exploration_std,
+            "exploration": settings.exploration,
+            "gain_reference": settings.hybrid.gain_reference,
             "rollouts_per_update": settings.hybrid.rollouts_per_update,
             "reuse": settings.hybrid.reuse,
             "eliteness": settings.eliteness,

@@ -398,6 +398,11 @@ class Learner(Section):
     anneal_updates: Annotated[int, Field(ge=1)] = Field(
         _LEARNER.anneal_updates, description="updates over which exploration decays"
     )
+    exploration: Literal["anneal", "adapt"] = Field(
+        _LEARNER.exploration,
+        description="PI²'s exploration: anneal — decays over anneal_updates; adapt — follows "
+        "the roll-outs (covariance adaptation, PI²-CMA)",
+    )
     eliteness: Positive = Field(_LEARNER.eliteness, description="PI² temperature (h)")
     rollouts_per_update: Annotated[int, Field(ge=2, le=1000)] = Field(
         _HYBRID.rollouts_per_update, description="K: roll-outs per PS update, reused ones included"

@@ -15,7 +15,7 @@ z row holds the drawing plane's height.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from coachd.learning.experiment import LearnerSettings, viapoint_coach
 from coachd.learning.hybrid import HybridConfig
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.tasks.arm import ArmTask
-from coachd.learning.tasks.ball_in_cup import BallInCupTask
+from coachd.learning.tasks.ball_in_cup import GAIN_REFERENCE, BallInCupTask
 from coachd.learning.tasks.ball_in_cup_teacher import BallInCupSpectator, SpectatorConfig
 from coachd.learning.tasks.base import Task
 from coachd.learning.tasks.terms import CostTerm, Effort, Smoothness
@@ -110,6 +110,7 @@ def learner_settings(profile: Profile) -> LearnerSettings:
         updater=lr.updater,
         exploration_std=lr.exploration_std,
         anneal_updates=lr.anneal_updates,
+        exploration=lr.exploration,
         eliteness=lr.eliteness,
         hybrid=HybridConfig(lr.rollouts_per_update, lr.reuse),
         coach=CoachConfig(**coach),
@@ -213,6 +214,8 @@ def _ball_in_cup_setup(
     if policy is None:
         raise ParameterError(f"profile {loaded.name!r}: ball-in-a-cup has no first policy")
     prim = policy
+    # the hybrid judges corrections against PS's own gains: eq. 9-10's cost has no natural zero
+    settings = replace(settings, hybrid=replace(settings.hybrid, gain_reference=GAIN_REFERENCE))
 
     def coach() -> Coach:
         update = CartesianUpdate(prim.weight_scale)

@@ -27,6 +27,7 @@ from coachd.learning.promp import ProMP
 from coachd.learning.rollout import RolloutResult
 from coachd.learning.tasks.ball_in_cup import (
     BALL_BODY,
+    GAIN_REFERENCE,
     RIM_BODY,
     BallInCupTask,
     BallPath,
@@ -49,6 +50,14 @@ Start = Literal["demo", "scratch"]
 EXPLORATION_STD = 0.005
 
 
+#: PI²'s exploration starts at EXPLORATION_STD and then follows the roll-outs (PI²-CMA,
+#: :class:`~coachd.learning.policy_search.PI2`), the same for PS alone and the hybrid: it
+#: widens from a still policy, where larger swings are the better roll-outs (5 mm per
+#: weight lifts the ball 0.1-0.5 mm), and narrows around a policy that catches, where
+#: the annealed noise still missed half the time (docs/ball_in_cup.md)
+EXPLORATION: Literal["anneal", "adapt"] = "adapt"
+
+
 def planned_updates(rollouts: int, config: HybridConfig | None = None) -> int:
     """PI² updates in a run of ``rollouts`` (the first after K, then every K − reused)."""
     cfg = config or HybridConfig()
@@ -61,10 +70,11 @@ def ball_in_cup_settings(planned_rollouts: int | None = None) -> LearnerSettings
 
     PI² as in the via-point benchmark (K = 10, 5 reused, eliteness 10); the
     exploration std 5 mm of the rim per weight: the landing spread that
-    eq. 9 can still rank (:data:`EXPLORATION_STD`). The noise anneals
-    linearly to 10 % over the run — Schaal's PI² schedule, which spans the
-    run it is used in — so ``planned_rollouts`` sets its length; without it
-    (an open-ended run, the live learner) over 100 updates. COACH's
+    eq. 9 can still rank (:data:`EXPLORATION_STD`), from where it adapts to
+    the roll-outs (:data:`EXPLORATION`; with ``exploration="anneal"`` it
+    decays linearly to 10 % over the run, Schaal's PI² schedule, so
+    ``planned_rollouts`` sets its length; without it over 100 updates). The
+    hybrid judges corrections against PS's own gains (:data:`GAIN_REFERENCE`). COACH's
     e = 5 cm, about the big cup's radius — a press moves the cup by up to a
     cup's size. The credit window is the person's response delay (paper
     §3.2.4: "the probability that characterizes the human response delay"):
@@ -75,6 +85,8 @@ def ball_in_cup_settings(planned_rollouts: int | None = None) -> LearnerSettings
     return LearnerSettings(
         exploration_std=EXPLORATION_STD,
         anneal_updates=anneal,
+        exploration=EXPLORATION,
+        hybrid=HybridConfig(gain_reference=GAIN_REFERENCE),
         coach=CoachConfig(error_magnitude=0.05, delay_min=0.35, delay_max=0.50),
     )
 

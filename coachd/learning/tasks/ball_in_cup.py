@@ -46,7 +46,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Protocol
+from typing import Literal, Protocol
 
 import mujoco
 import numpy as np
@@ -68,6 +68,12 @@ from coachd.robots.models import iiwa14
 
 FloatArray = NDArray[np.float64]
 
+#: how the hybrid judges a correction before it spends a guided roll-out on it: against
+#: what PS's own roll-outs gain, not 1 % of the cost (HybridConfig.gain_reference). Eq.
+#: 9-10's cost is signed (−1…1), with no natural zero, and near a still policy eq. 10 is
+#: second-order flat — the ball rises ~ Lθ²/2 for a swing θ — so a press that starts a
+#: swing gains 0.01-0.4 % (measured from scratch, docs/ball_in_cup.md)
+GAIN_REFERENCE: Literal["relative", "exploration"] = "exploration"
 #: rim centre at the start of the movement (world, m): in front of the robot,
 #: high enough that the hanging ball (0.51 m below the rim) swings freely
 START_RIM = (0.65, 0.0, 0.90)
