@@ -83,3 +83,47 @@ def test_pibb_adapts_its_covariance():
     assert pibb.mean[0] == pytest.approx(2.0, abs=0.2)
     cov = pibb.covariance
     assert cov[0, 0] < 0.1 * cov[1, 1]
+
+
+def _adapting_pi2(n_basis=4):
+    from coachd.learning.primitive import ParameterLayout
+
+    layout = ParameterLayout(("a", "b"), n_basis)
+    feats = np.eye(n_basis)[np.linspace(0, n_basis - 1, 11).round().astype(int)]
+    noise = NoiseSchedule(1.0, anneal_updates=10)
+    return PI2(layout, feats, np.zeros(2 * n_basis), noise, adapt_exploration=True)
+
+
+def _run(pi2, cost, updates, rng):
+    n = pi2.features.shape[0]
+    for _ in range(updates):
+        thetas = [pi2.exploration(rng) for _ in range(10)]
+        samples = [Sample(np.tile(t, (n, 1)), np.r_[np.zeros(n - 1), cost(t)]) for t in thetas]
+        pi2.update(samples)
+
+
+def test_pi2_exploration_adapts_narrowing_at_an_optimum_and_widening_where_larger_is_better():
+    rng = np.random.default_rng(0)
+    at_optimum = _adapting_pi2()  # the mean is the optimum: the best samples are the nearest
+    _run(at_optimum, lambda t: float(t @ t), 8, rng)
+    assert np.all(at_optimum.exploration_std() < 0.5)
+    assert np.all(at_optimum.exploration_std() >= 0.1 - 1e-12)  # the floor holds
+    uphill = _adapting_pi2()  # a still policy: the bigger "a"'s swing, the better
+    _run(uphill, lambda t: -float(np.abs(t[:4]).sum()), 8, rng)
+    std = uphill.exploration_std()
+    assert std[0] > 1.5 and std[0] > 1.5 * std[1]  # wider along what pays, not everywhere
+    # a checkpoint restores the adapted exploration exactly
+    copy = _adapting_pi2()
+    copy.load_state_arrays(uphill.state_arrays())
+    a, b = np.random.default_rng(7), np.random.default_rng(7)
+    np.testing.assert_array_equal(uphill.exploration(a), copy.exploration(b))
+
+
+def test_pi2_exploration_adapts_from_noise_explored_rollouts_only():
+    pi2 = _adapting_pi2()
+    n = pi2.features.shape[0]
+    before = pi2.exploration_std().copy()
+    guided = [Sample(np.full((n, 8), 5.0), np.r_[np.zeros(n - 1), -i], guided=True) for i in (1, 2)]
+    plain = Sample(np.zeros((n, 8)), np.r_[np.zeros(n - 1), 0.0])
+    pi2.update([*guided, plain])  # one PS roll-out: nothing to adapt from
+    np.testing.assert_array_equal(pi2.exploration_std(), before)

@@ -91,6 +91,7 @@ class PI2:
             "n_updates": np.array(self._n_updates),
             "noise_updates": np.array(self._noise_updates),
             "exploration_cov": self._cov.copy(),
+            "exploration_factor": self._factor.copy(),
         }
 
     def load_state_arrays(self, state: dict[str, FloatArray]) -> None:
@@ -99,8 +100,10 @@ class PI2:
         # checkpoints written before the schedule followed PS roll-outs: every update counted
         self._noise_updates = float(state.get("noise_updates", self._n_updates))
         if "exploration_cov" in state:  # checkpoints from before the adaptation: unadapted
-            cov = as_finite_array("exploration_cov", state["exploration_cov"], self._cov.shape)
-            self._set_cov(cov)
+            shape = self._cov.shape
+            self._cov = as_finite_array("exploration_cov", state["exploration_cov"], shape).copy()
+            factor = state["exploration_factor"]
+            self._factor = as_finite_array("exploration_factor", factor, shape).copy()
 
     def exploration_std(self) -> FloatArray:
         """Per output dimension (adapting: the rms over its basis weights)."""
