@@ -44,7 +44,7 @@ task:
 learner:
   method: hybrid
   exploration_std: 0.005        # m of the rim per weight: moves the landing ~7 cm rms, inside eq. 9's 1/sqrt(alpha) = 10 cm
-  anneal_updates: 100
+  exploration: adapt            # then follows the roll-outs (PI²-CMA): widens from a still cup, narrows around a catch
   coach:
     error_magnitude: 0.05       # m: a press moves the cup by up to a cup's size
     delay_min: 0.35             # s: a choice reaction about a fast ball
