@@ -353,6 +353,20 @@ def test_a_short_hybrid_run_improves_on_a_demonstration_that_misses() -> None:
     assert run.policy_cost[-1] == run.final_cost
 
 
+def test_from_scratch_the_hybrid_follows_the_person_pumping_and_pi2_keeps_the_swing() -> None:
+    """Alg. 4 from a still cup: corrections that gain a fraction of a % earn guidance.
+
+    Eq. 10 is second-order flat there (the ball rises ~ Lθ²/2), so a relative
+    1 % bar switched guidance off after every PS roll-out; and with the cost on
+    the peak's sample, PI²'s update kept none of the pumped swing.
+    """
+    run = run_ball_in_cup(BallInCupTask(), method="hybrid", start="scratch", n_rollouts=10, seed=2)
+    assert run.initial_cost == pytest.approx(1.0, abs=1e-3)  # the ball hangs: eq. 10's worst
+    assert run.guided.sum() >= 6  # the person's pumping is followed roll-out after roll-out
+    assert np.all(np.diff(run.cost[run.guided]) < 0)  # each guided swing higher than the last
+    assert run.policy_cost[-1] < 0.95  # PI²'s update at roll-out 10 keeps the swing
+
+
 def test_the_learner_costs_a_rollout_from_its_tracker_frames_on_the_state_clock() -> None:
     """Frames in any order, with some before the roll-out began; the clock from the states."""
     from types import SimpleNamespace
