@@ -3,6 +3,7 @@
     uv run python bench/ball_in_cup.py            # full: 10 seeds, 12 conditions
     uv run python bench/ball_in_cup.py --quick    # smoke test (CI): 1 seed, a few roll-outs
     uv run python bench/ball_in_cup.py --find-swing   # re-run the search for the nominal swing
+    uv run python bench/ball_in_cup.py --scratch-causes   # PS noise, corrections: a still cup
 
 PS (PI²) alone, COACH alone and the hybrid (Alg. 4), each from a synthetic
 kinesthetic demonstration and from scratch (a policy that does not move),
@@ -402,6 +403,92 @@ def exploration_spread(
     return doc
 
 
+def scratch_causes(out: Path, seeds: tuple[int, ...] = (0, 1, 2), rollouts: int = 10) -> dict:
+    """From a still cup: what PS's noise does to the ball, and what a correction gains.
+
+    (1) 8 roll-outs per noise std from the still policy: how far the ball rises above
+    where it hangs. (2) Per seed, ``rollouts`` PS roll-outs around the still policy with
+    the person watching and COACH crediting their presses — the hybrid's first roll-outs:
+    the model cost of the weights each roll-out ran against those weights with its
+    corrections, as the hybrid judges them (gain over the better of its start and the
+    mean w^[k]), beside what the PS roll-out itself gained over the mean.
+    """
+    task = BallInCupTask()
+    settings = ball_in_cup_settings()
+    still = start_policy(task, "scratch", 0)
+
+    def outcome(w: np.ndarray):
+        plan = RolloutPlan(-1, RolloutMode.POLICY_SEARCH, w)
+        return execute_ball_rollout(still, task, plan).outcome
+
+    hanging = outcome(still.weights).peak_height
+    rng = np.random.default_rng(0)
+    rises = []
+    for std in (0.005, 0.01, 0.02, 0.05):
+        got = [
+            outcome(still.weights + std * rng.standard_normal(still.weights.shape))
+            for _ in range(8)
+        ]
+        rise = np.array([o.peak_height - hanging for o in got])
+        rises.append(
+            {
+                "std_m": std,
+                "ball_rise_mm": np.round(1000 * rise, 2).tolist(),
+                "cost": np.round([o.cost for o in got], 5).tolist(),
+            }
+        )
+        print(json.dumps(rises[-1]), flush=True)
+    gains = []
+    for seed in seeds:
+        primitive = start_policy(task, "scratch", seed)
+        updater = make_updater(primitive, settings)
+        update = CartesianUpdate(primitive.weight_scale)
+        coach = Coach(3, primitive.n_basis, 3, primitive.dt, update, settings.coach)
+        teacher = spectator_for(task, seed)
+        mean = outcome(primitive.weights).cost
+        rng = np.random.default_rng(seed)
+        for m in range(rollouts):
+            w = primitive.layout.unflatten(updater.exploration(rng))
+            plan = RolloutPlan(m, RolloutMode.POLICY_SEARCH, w)
+            r = execute_ball_rollout(primitive, task, plan, teacher=teacher, coach=coach, episode=m)
+            start = r.outcome.cost
+            end = outcome(r.final_weights).cost if r.updates else start
+            best = min(start, mean)
+            gains.append(
+                {
+                    "seed": seed,
+                    "rollout": m + 1,
+                    "presses": r.presses,
+                    "corrections_applied": len(r.updates),
+                    "ps_gain": mean - start,
+                    "correction_gain": best - end,
+                    "correction_gain_relative": (best - end) / abs(best),
+                }
+            )
+            print(json.dumps(gains[-1]), flush=True)
+    corrected = [g for g in gains if g["corrections_applied"]]
+    doc = {
+        "hanging_distance_m": task.toy.hanging_distance,
+        "load_average": os.getloadavg(),
+        "still_policy_noise": rises,
+        "ps_rollout_corrections": gains,
+        "summary": {
+            "corrected_rollouts": len(corrected),
+            "median_correction_gain": float(np.median([g["correction_gain"] for g in corrected])),
+            "max_correction_gain": float(max(g["correction_gain"] for g in corrected)),
+            "over_one_percent": sum(g["correction_gain_relative"] > 0.01 for g in corrected),
+            "median_ps_gain": float(np.median([g["ps_gain"] for g in gains])),
+            "corrections_beating_median_ps_gain": sum(
+                g["correction_gain"] > max(0.0, np.median([h["ps_gain"] for h in gains]))
+                for g in corrected
+            ),
+        },
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "scratch_causes.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return doc
+
+
 def correction_uptake(out: Path, seeds: tuple[int, ...] = (0, 1, 2)) -> dict:
     """How much of a correction PI² keeps from the roll-out it was made in.
 
@@ -555,6 +642,11 @@ def main(argv: list[str] | None = None) -> int:
         help="how far PS's exploration moves the ball's landing, per noise std",
     )
     ap.add_argument(
+        "--scratch-causes",
+        action="store_true",
+        help="from a still cup: how far PS's noise lifts the ball, what a correction gains",
+    )
+    ap.add_argument(
         "--from-runs",
         type=Path,
         help="summarise the runs of a runs.jsonl (an interrupted benchmark) instead of running",
@@ -574,6 +666,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.exploration_spread:
         exploration_spread(args.out)
+        return 0
+    if args.scratch_causes:
+        scratch_causes(args.out)
         return 0
     lengths = {start: dict(d) for start, d in LENGTHS.items()}
     for item in args.rollouts:
