@@ -458,7 +458,7 @@ def scratch_causes(out: Path, seeds: tuple[int, ...] = (0, 1, 2), rollouts: int 
                 {
                     "seed": seed,
                     "rollout": m + 1,
-                    "presses": r.presses,
+                    "presses": int(r.presses),
                     "corrections_applied": len(r.updates),
                     "ps_gain": mean - start,
                     "correction_gain": best - end,
@@ -467,6 +467,7 @@ def scratch_causes(out: Path, seeds: tuple[int, ...] = (0, 1, 2), rollouts: int 
             )
             print(json.dumps(gains[-1]), flush=True)
     corrected = [g for g in gains if g["corrections_applied"]]
+    ps_gain = float(np.median([g["ps_gain"] for g in gains]))
     doc = {
         "hanging_distance_m": task.toy.hanging_distance,
         "load_average": os.getloadavg(),
@@ -476,11 +477,10 @@ def scratch_causes(out: Path, seeds: tuple[int, ...] = (0, 1, 2), rollouts: int 
             "corrected_rollouts": len(corrected),
             "median_correction_gain": float(np.median([g["correction_gain"] for g in corrected])),
             "max_correction_gain": float(max(g["correction_gain"] for g in corrected)),
-            "over_one_percent": sum(g["correction_gain_relative"] > 0.01 for g in corrected),
-            "median_ps_gain": float(np.median([g["ps_gain"] for g in gains])),
-            "corrections_beating_median_ps_gain": sum(
-                g["correction_gain"] > max(0.0, np.median([h["ps_gain"] for h in gains]))
-                for g in corrected
+            "over_one_percent": int(sum(g["correction_gain_relative"] > 0.01 for g in corrected)),
+            "median_ps_gain": ps_gain,
+            "corrections_beating_median_ps_gain": int(
+                sum(g["correction_gain"] > max(0.0, ps_gain) for g in corrected)
             ),
         },
     }
