@@ -100,6 +100,23 @@ def test_the_cost_does_not_depend_on_the_sampling_rate(v_up: float) -> None:
     assert cost(fine.resampled(120.0)).cost == pytest.approx(costs[1], abs=1e-3)
 
 
+def test_the_rollout_cost_sits_on_its_last_sample_for_policy_search() -> None:
+    """PI²'s cost-to-go must be the roll-out's cost at every step, whenever the ball peaked.
+
+    On the event's sample, an early-peaking ball (cost ~ +1, the worst) had a
+    cost-to-go of 0 — the best — at every later step.
+    """
+    task = BallInCupTask()
+    n = 211
+    early = ballistic(120.0, v_up=1.0, lateral=(0.0, 0.0))  # peaks at 0.1 s, under the rim
+    late = ballistic(120.0, v_up=3.6, lateral=(0.05, -0.03))  # crosses the rim at ~0.6 s
+    for path in (early, late):
+        steps, out = task.cost_of(path, n)
+        assert steps.step_costs[-1] == pytest.approx(out.cost)
+        assert np.count_nonzero(steps.step_costs) == 1
+        assert steps.total == pytest.approx(out.cost)
+
+
 def test_highest_point_refines_between_samples() -> None:
     path = ballistic(30.0, v_up=2.0, lateral=(0.0, 0.0))  # coarse: 33 ms between samples
     t_h, peak = highest_point(path)
@@ -334,6 +351,20 @@ def test_a_short_hybrid_run_improves_on_a_demonstration_that_misses() -> None:
     assert run.policy_cost.shape == run.policy_caught.shape == (10,)
     assert np.all(run.policy_cost[:9] == run.initial_cost)
     assert run.policy_cost[-1] == run.final_cost
+
+
+def test_from_scratch_the_hybrid_follows_the_person_pumping_and_pi2_keeps_the_swing() -> None:
+    """Alg. 4 from a still cup: corrections that gain a fraction of a % earn guidance.
+
+    Eq. 10 is second-order flat there (the ball rises ~ Lθ²/2), so a relative
+    1 % bar switched guidance off after every PS roll-out; and with the cost on
+    the peak's sample, PI²'s update kept none of the pumped swing.
+    """
+    run = run_ball_in_cup(BallInCupTask(), method="hybrid", start="scratch", n_rollouts=10, seed=2)
+    assert run.initial_cost == pytest.approx(1.0, abs=1e-3)  # the ball hangs: eq. 10's worst
+    assert run.guided.sum() >= 6  # the person's pumping is followed roll-out after roll-out
+    assert np.all(np.diff(run.cost[run.guided]) < 0)  # each guided swing higher than the last
+    assert run.policy_cost[-1] < 0.95  # PI²'s update at roll-out 10 keeps the swing
 
 
 def test_the_learner_costs_a_rollout_from_its_tracker_frames_on_the_state_clock() -> None:

@@ -3,11 +3,12 @@
 One :meth:`DaemonCore.cycle`, in this order:
 
 0. planning in the slack: before a self-clocked cycle sleeps to its
-   deadline (a robot-clocked one blocks for its packet), a parameter set
-   that arrived is planned in small units of work until shortly before the
-   deadline (:mod:`coachd.daemon.planner`) — never inside the cycle's budget;
+   deadline (a robot-clocked one blocks for its packet), the bus link takes
+   a parameter set that arrived (``on_slack``) and it is planned in small
+   units of work until shortly before the deadline
+   (:mod:`coachd.daemon.planner`) — never inside the cycle's budget;
 1. read the robot state (self-clocked drivers: after pacing to the deadline);
-2. apply what the operator or the learner queued (command, parameter set) —
+2. apply what the operator or the learner queued (command, planning outcome) —
    the bus link polls its inboxes here, so whatever arrived during the
    pacing sleep is used in this very cycle; a finished plan is swapped in;
 3. executor: interpolate the plan at this cycle's plan time → joint target;
@@ -53,10 +54,19 @@ from coachd.daemon.realtime import (
     CpuLatencyHold,
     current_realtime_priority,
     enable_realtime,
+    kernel_preemption,
     restore_normal_scheduling,
 )
 from coachd.daemon.record import RolloutRecord
-from coachd.daemon.timing import PLANNED, SWAPPED, CycleStats, Pacer, TimingSummary
+from coachd.daemon.timing import (
+    PLANNED,
+    SWAPPED,
+    CycleStats,
+    Pacer,
+    StealMonitor,
+    TimingSummary,
+    current_cpu,
+)
 from coachd.drivers.base import Clocking, Driver, JointState, Lifecycle, LifecycleError
 from coachd.errors import CoachdError
 from coachd.safety.gate import SafetyGate
@@ -130,6 +140,9 @@ class DaemonCore:
         self.on_rollout = on_rollout
         # called each cycle after the robot state is read, before requests are applied
         self.on_cycle_start: Callable[[], None] | None = None
+        # called before each cycle's slack planning (the bus link takes parameter sets there:
+        # decoding one is no cycle's work, and its planning starts in that same slack)
+        self.on_slack: Callable[[], None] | None = None
         # a simulated scene reset at each roll-out's first cycle (the ball of ball-in-a-cup
         # steadied, as a person does between tries); None for every real arm
         self._scene_reset: Callable[[], None] | None = getattr(driver, "begin_rollout", None)
@@ -155,6 +168,7 @@ class DaemonCore:
         self._cycle_start_ns = 0
         self._cycle_end_ns = 0
         self._latency = CpuLatencyHold()
+        self.steal: StealMonitor | None = None  # the hypervisor's steal, while paced
         self._starved = 0  # cycles in a row with no slack for planning
         self._requests: deque[str] = deque(maxlen=8)
         self._stop_requested = False  # applied ahead of every queued request
@@ -257,6 +271,9 @@ class DaemonCore:
             self.executor.planner.set_thread_priority(max(prio - 1, 1))
         if self.config.pace:
             notes.append(self._latency.hold(0))
+            self.steal = StealMonitor()  # its thread runs at normal priority, never the GIL
+            notes.append(f"hypervisor steal: {self.steal.description}")
+            notes.append(kernel_preemption())
         gc.collect()
         gc.freeze()  # everything allocated so far is never scanned again
         gc.disable()
@@ -270,6 +287,8 @@ class DaemonCore:
         return notes
 
     def close(self) -> None:
+        if self.steal is not None:
+            self.steal.stop()  # its samples stay for the timing summary
         gc.enable()
         gc.unfreeze()
         self._latency.release()
@@ -285,7 +304,7 @@ class DaemonCore:
             i += 1
 
     def timing(self) -> TimingSummary:
-        return self.stats.summary()
+        return self.stats.summary(self.steal)
 
     @property
     def last_record(self) -> RolloutRecord | None:
@@ -311,18 +330,28 @@ class DaemonCore:
     def _plan_in_slack(self) -> int:
         """(0) Planning in the time this cycle would otherwise sleep or block."""
         planner = self.executor.planner
-        if not planner.busy:
-            return 0
         if not self.config.pace:
+            if self.on_slack is not None:
+                self.on_slack()
+            if not planner.busy:
+                return 0
             planner.work(None)
             return PLANNED
         if self.driver.clocking is Clocking.SELF:
             until = self.pacer.deadline - self.pacer.spin_ns - self._reserve_ns
         else:  # the robot's next packet is due one period after the last one
             until = self._cycle_start_ns + self.pacer.period_ns - self._reserve_ns
-        # a loop with no slack at all still plans: one unit every 4th such cycle (≤ ~0.1 ms),
-        # or a policy would never arrive on an overloaded machine
-        self._starved += time.perf_counter_ns() >= until
+        # a loop with no slack at all still takes policies and plans: every 4th such cycle
+        # (one unit of planning, ≤ ~0.1 ms), or a policy would never arrive on an overloaded
+        # machine; with slack, a policy's decoding never eats into the next cycle
+        no_slack = time.perf_counter_ns() >= until
+        self._starved += no_slack
+        if self.on_slack is not None and (not no_slack or self._starved >= 4):
+            self.on_slack()
+        if not planner.busy:
+            if self._starved >= 4:
+                self._starved = 0
+            return 0
         planner.work(until, at_least=1 if self._starved >= 4 else 0)
         if self._starved >= 4:
             self._starved = 0
@@ -410,7 +439,7 @@ class DaemonCore:
             self._finish_rollout(completed=False)
         work = clock() - t0
         pacer = self.pacer
-        woke_late, gil_wait = pacer.woke_late_ns, pacer.gil_wait_ns
+        woke_late, gil_wait, wake_cpu = pacer.woke_late_ns, pacer.gil_wait_ns, pacer.wake_cpu
         if not self_clocked:  # robot-clocked: how long the robot waited, packet in → reply out
             # from when its datagram was there for a waiting daemon (a driver that has the
             # kernel's arrival stamp: FRI), which waking the daemon may have left well behind;
@@ -422,9 +451,11 @@ class DaemonCore:
             # after the receive: the kernel woke the daemon late, then it waited for the GIL
             woke_late = getattr(drv, "woke_late_ns", 0)
             gil_wait = getattr(drv, "gil_wait_ns", 0)
+            # a late one: the CPU whose steal time to look at (the pacer does not run here)
+            wake_cpu = current_cpu() if lateness >= pacer.period_ns // 2 and current_cpu else -1
         if self.executor.swaps != swaps:
             flags |= SWAPPED
-        self.stats.record(lateness, work, t0, stamps, flags, woke_late, gil_wait, between)
+        self.stats.record(lateness, work, t0, stamps, flags, woke_late, gil_wait, between, wake_cpu)
         if self.stats.consecutive_misses >= self.config.max_consecutive_misses:
             self.gate.fault(
                 self.time,
