@@ -11,14 +11,16 @@ roll-outs back to back. The robot runs as a robot would: a process of its
 own, SCHED_FIFO 80 where permitted (a controller is real-time), on a CPU of
 its own (the daemon, SCHED_FIFO 70, on another), with the driver's socket
 options. Latency is what the robot sees: monitoring message sent → command
-arrived (the kernel's stamp); the daemon's own response time (packet in →
-reply out, its robot-clocked lateness) comes from its timing record. When
+arrived (the kernel's stamp); the daemon's own response time (its
+robot-clocked lateness: from when the datagram was there for a waiting daemon —
+its kernel arrival stamp, or the receive call if later — to the reply sent) and
+its wake-up delay come from its timing record. When
 the daemon's session ends, the robot is switched off (SIGTERM) and reports.
 Writes ``results.json`` and ``table.md`` to ``--out`` (default
 ``bench/results/fri``).
 
 ``--in-process`` runs the daemon core in this process against the emulator
-and measures inside the client: datagram received (``recvfrom`` returned) →
+and measures inside the client: datagram received (``recvmsg`` returned) →
 reply sent (``sendto`` returned), and → ``sendto`` called, per message,
 split by whether the driver was commanding (the reply waits for the whole
 control cycle: decode, executor, Ruckig, gate, encode) or not (answered on
@@ -26,6 +28,15 @@ receipt), and per stage (``STAGES``); for each send period with the
 compiled codec and with the pure-Python one (``--codec``), in one run; plus
 the decoding cost alone, of the compiled and the Python cycle decoder and of
 the full one. Writes ``in_process.json``.
+
+Where a late reply came from: the driver stamps each datagram with the
+kernel's arrival time (SO_TIMESTAMPNS) and splits its own share — queued
+behind the daemon's earlier work, woken late by the kernel (or the
+hypervisor), the GIL, its cycle; the robot reports each reply it got a send
+period or more after sending (by sequence and time); a sampler reads each
+CPU's steal time (``/proc/stat``, in 10 ms ticks) meanwhile. Both modes join
+the three for the slowest late replies (``late_replies``, and the table's
+"slowest late reply" column).
 """
 
 from __future__ import annotations
@@ -33,6 +44,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -100,6 +112,119 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+STEAL_SAMPLER = Path(__file__).resolve().parent / "steal_sampler.py"
+
+
+class StealSampler:
+    """bench/steal_sampler.py in a process of its own, niced (it must not be what it
+    measures), every 50 ms: each CPU's steal time (/proc/stat counts it in 10 ms ticks)."""
+
+    def __init__(self, out: Path):
+        self.out = out
+        self.proc = subprocess.Popen(
+            ["nice", "-n", "10", sys.executable, "-I", str(STEAL_SAMPLER), str(out)]
+        )
+        time.sleep(0.2)  # its handler for SIGTERM is set (the standard library only)
+
+    def stop(self) -> dict:
+        self.proc.send_signal(signal.SIGTERM)
+        self.proc.wait(timeout=10)
+        if not self.out.exists():
+            return {"tick_s": 0.01, "samples": []}
+        data = json.loads(self.out.read_text())
+        self.out.unlink()
+        return data
+
+
+def steal_between(steal: dict, cpu: int | None, t0: float, t1: float) -> float | None:
+    """Steal time (ms) on ``cpu`` in the samples around [t0, t1] (monotonic s): from the last
+    sample before t0 to the first after t1 (None: no CPU, or no sample covers it)."""
+    if cpu is None:
+        return None
+    samples = steal["samples"]
+    before = [s for s in samples if s[0] <= t0]
+    after = [s for s in samples if s[0] >= t1]
+    if not before or not after:
+        return None
+    return (after[0][1 + cpu] - before[-1][1 + cpu]) * steal["tick_s"] * 1e3
+
+
+def total_steal_s(steal: dict, cpu: int | None) -> float | None:
+    samples = steal["samples"]
+    if cpu is None or len(samples) < 2:
+        return None
+    return (samples[-1][1 + cpu] - samples[0][1 + cpu]) * steal["tick_s"]
+
+
+# the FRI driver's shutdown line (FriDriver.late_summary), one entry per late reply
+_LATE_ENTRY = re.compile(
+    r"message (\d+): (\d+) µs = (\d+) queued behind the daemon's work \+ (\d+) woken late "
+    r"\+ (\d+) GIL \+ (\d+) cycle"
+)
+PARTS = ("queued", "woken_late", "gil", "cycle")
+
+
+def parse_late_replies(text: str) -> dict[int, dict[str, float]]:
+    """The daemon's late replies from its log, by the robot's sequence counter (µs)."""
+    out = {}
+    for m in _LATE_ENTRY.finditer(text):
+        seq, total, *parts = (int(g) for g in m.groups())
+        out[seq] = {"arrival_to_sent_us": total, **dict(zip(PARTS, parts, strict=True))}
+    return out
+
+
+def attribute(
+    robot_late: list,
+    daemon_late: dict[int, dict],
+    steal: dict,
+    cpus: dict,
+    slowest: int = 10,
+    robot_lost: list | None = None,
+) -> list[dict]:
+    """Where each reply the robot counted lost, and each of its slowest late replies, came
+    from (lost ones first: they are what lowers the robot's quality most).
+
+    The robot's latency runs from its send to the reply's arrival (kernel stamps on
+    both sides of the loopback). The daemon's record splits its own share: its datagram
+    waited queued behind the daemon's earlier work, the kernel (or the hypervisor) woke it
+    late, it waited for the GIL, its cycle ran. A late reply the daemon answered within a
+    period of its datagram's arrival was late outside the daemon (the robot's side or the
+    kernel's delivery). Steal time on each CPU around it says whether the hypervisor took
+    the CPU away meanwhile.
+    """
+    rows = []
+    lost = [(seq, None, sent) for seq, sent in (robot_lost or [])[:slowest]]
+    for seq, latency_us, sent in lost + sorted(robot_late, key=lambda r: -r[1])[:slowest]:
+        d = daemon_late.get(seq)
+        row: dict = {
+            "sequence": seq,
+            # None: lost (no reply within the robot's limit; it may have come later)
+            "robot_latency_us": None if latency_us is None else round(latency_us),
+        }
+        if d is None and latency_us is None:
+            continue  # lost while the daemon was not answering at all (the session's end)
+        t1 = sent + (d["arrival_to_sent_us"] if latency_us is None else latency_us) * 1e-6
+        row["steal_ms"] = {who: steal_between(steal, cpu, sent, t1) for who, cpu in cpus.items()}
+        if d is None:
+            row["daemon"] = None
+            row["cause"] = "outside the daemon (it answered within a period of arrival)"
+        else:
+            row["daemon"] = d
+            part = max(PARTS, key=lambda k: d[k])
+            cause = {
+                "queued": "the daemon's own work (busy with the cycle before)",
+                "woken_late": "the kernel woke the daemon late",
+                "gil": "the daemon's other threads (GIL)",
+                "cycle": "the daemon's own work (its cycle)",
+            }[part]
+            stolen = row["steal_ms"].get("client")
+            if part == "woken_late" and stolen:
+                cause = f"the hypervisor: {stolen:.0f} ms stolen from the daemon's CPU"
+            row["cause"] = cause
+        rows.append(row)
+    return rows
+
+
 def _time_in(states: list, name: str, end: float) -> float:
     """Seconds the robot's session spent in ``name`` (its state log: [t, state] changes)."""
     total = 0.0
@@ -137,6 +262,7 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     if client_cpu is not None:  # off the robot's CPU (its threads, started later, inherit it)
         os.sched_setaffinity(daemon.pid, {client_cpu})
     time.sleep(1.5)  # the daemon binds its port and waits for the robot
+    steal = StealSampler(out_dir / f"steal_{period_ms}ms.json")
     emu = subprocess.Popen(
         _emulator_command(port, period_ms, seconds),
         stdout=subprocess.PIPE,
@@ -153,11 +279,15 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     robot_out, robot_err = emu.communicate(timeout=60)
     out, _ = daemon.communicate(timeout=60)
     log.close()
+    stolen = steal.stop()
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {robot_err.strip()[-500:]}")
     robot = json.loads(robot_out)
     d = json.loads(out[out.index("{") :])
     states = robot["states"]
+    robot_cpu, client_cpu = _cpus()
+    cpus = {"robot": robot_cpu, "client": client_cpu}
+    daemon_late = parse_late_replies((out_dir / f"daemon_{period_ms}ms.log").read_text())
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
@@ -167,6 +297,11 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
         "loadavg_after": os.getloadavg(),
         "robot": robot,
         "daemon": {k: d[k] for k in ("rollouts", "completed", "phase", "fault", "timing")},
+        "cpus": cpus,
+        "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
+        "late_replies": attribute(
+            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+        ),
     }
 
 
@@ -226,15 +361,39 @@ def decode_cost(repeats: int = 20_000) -> dict[str, dict[str, float]]:
 
 
 STAGES = (  # the commanding cycle, in order: (name, from stamp, to stamp) of FriDriver
-    ("decode", "rx_ns", "decoded_ns"),  # recvfrom returned → the message decoded
-    ("session", "decoded_ns", "read_end_ns"),  # sequence, state, faults, reply, joint state
+    # the datagram in the kernel, the daemon waiting (ready: the later of arrival and the
+    # receive call) → recvmsg returned: the kernel (or the hypervisor) woke the daemon
+    ("woken_late", "ready_ns", "returned_ns"),
+    # → the compiled steady step done: decode, sequence, state, reply, joint state in C++,
+    # without the GIL (codec "compiled", a steady message; else 0)
+    ("compiled_step", "returned_ns", "stepped_ns"),
+    ("gil", "stepped_ns", "rx_ns"),  # → Python running again (the GIL taken back)
+    ("decode", "rx_ns", "decoded_ns"),  # → the message decoded in Python (else 0)
+    ("session", "decoded_ns", "read_end_ns"),  # the Python session (or its bookkeeping)
     ("core", "read_end_ns", "write_ns"),  # the daemon's cycle between read() and write()
     ("command", "write_ns", "send_ns"),  # the command into the reply
     ("encode_send", "send_ns", "tx_ns"),  # encode + sendto (on loopback: + the robot's receive)
 )
+RECEIVED = "returned_ns"  # "receive → reply" runs from recvmsg returning to sendto returning
 
 
-def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
+def _late_from_driver(drv) -> dict[int, dict[str, float]]:
+    """The driver's own record of its late replies (FriDriver.late_log), as the daemon's log
+    line gives them (:func:`parse_late_replies`), µs."""
+    out = {}
+    for seq, arrived, called, returned, rx, tx in drv.late_log[: drv.late_replies].tolist():
+        ready = max(arrived, called)
+        out[seq] = {
+            "arrival_to_sent_us": round((tx - arrived) / 1e3),
+            "queued": round(max(0, called - arrived) / 1e3),
+            "woken_late": round((returned - ready) / 1e3),
+            "gil": round((rx - returned) / 1e3),
+            "cycle": round((tx - rx) / 1e3),
+        }
+    return out
+
+
+def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None) -> dict:
     """Receive → reply inside the client, the daemon core running roll-outs back to back."""
     from coachd.daemon.core import Phase
     from coachd.daemon.setup import build_core, daemon_setup
@@ -266,11 +425,16 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
     )
     capacity = int((seconds + 5) * 1000 / period_ms)
     latency = np.zeros(capacity, dtype=np.int64)
+    from_arrival = np.zeros(capacity, dtype=np.int64)  # the kernel's arrival → sendto returned
+    queued = np.zeros(capacity, dtype=np.int64)  # arrived while the daemon was still busy
     driver_part = np.zeros(capacity, dtype=np.int64)  # decode + session + encode + send
     stages = np.zeros((len(STAGES), capacity), dtype=np.int64)
     commanding = np.zeros(capacity, dtype=bool)
     n = 0
     core.config = replace(core.config, realtime_priority=70)
+    out_dir = OUT if out is None else out
+    out_dir.mkdir(parents=True, exist_ok=True)
+    steal = StealSampler(out_dir / f"steal_in_process_{period_ms}ms_{codec}.json")
     try:
         core.start()
         while n < capacity and core.phase is not Phase.FAULT:
@@ -278,10 +442,14 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
             sent = drv.sent
             core.cycle()
             if drv.sent > sent:  # this message's reply went out
-                latency[n] = drv.tx_ns - drv.rx_ns
+                latency[n] = drv.tx_ns - drv.returned_ns
+                from_arrival[n] = drv.tx_ns - drv.arrival_ns
+                queued[n] = max(0, drv.called_ns - drv.arrival_ns)
                 commanding[n] = active and drv.lifecycle is Lifecycle.ACTIVE
                 if commanding[n]:  # the cycle between read and write is the core's
-                    driver_part[n] = (drv.read_end_ns - drv.rx_ns) + (drv.tx_ns - drv.write_ns)
+                    driver_part[n] = (drv.read_end_ns - drv.returned_ns) + (
+                        drv.tx_ns - drv.write_ns
+                    )
                     for k, (_, start, stop) in enumerate(STAGES):
                         stages[k, n] = getattr(drv, stop) - getattr(drv, start)
                 n += 1
@@ -296,18 +464,24 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
         # wait out its script; on SIGTERM it reports as usual
         if emu.poll() is None:
             emu.send_signal(signal.SIGTERM)
-        out, err = emu.communicate(timeout=60)
+        out_text, err = emu.communicate(timeout=60)
+        stolen = steal.stop()
         os.sched_setaffinity(0, affinity)
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {err.strip()[-500:]}")
-    robot = json.loads(out)
+    robot = json.loads(out_text)
     states = robot["states"]
+    cpus = {"robot": _cpus()[0], "client": client_cpu}
+    daemon_late = _late_from_driver(drv)
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
         "commanding_held_s": round(_time_in(states, "COMMANDING_ACTIVE", states[-1][0]), 3),
         "receive_to_reply_commanding": _percentiles(latency[:n][commanding[:n]]),
         "receive_to_reply_not_commanding": _percentiles(latency[:n][~commanding[:n]]),
+        "arrival_to_reply_commanding": _percentiles(from_arrival[:n][commanding[:n]]),
+        "queued_commanding": _percentiles(queued[:n][commanding[:n]]),
+        "steady_messages": drv.steady,
         "driver_part_commanding": _percentiles(driver_part[:n][commanding[:n]]),
         # receive → sendto called: the reply handed to the kernel, before loopback delivers it
         "receive_to_send_call_commanding": _percentiles(
@@ -318,7 +492,11 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled") -> dict:
             for k, (name, _, _) in enumerate(STAGES)
         },
         "codec": codec,
-        "cpus": {"robot": _cpus()[0], "client": client_cpu},
+        "cpus": cpus,
+        "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
+        "late_replies": attribute(
+            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+        ),
         "cycle_kernel": core.config.kernel,  # compiled: issue 15's one call; reference: Python
         "rollouts": core.rollouts,
         "robot_missed_replies": robot["missed_replies"],
@@ -355,25 +533,52 @@ def in_process_table(runs: list[dict]) -> str:
     def pair(d: dict) -> str:
         return f"{d['p50_us']:.0f} / {d['p99_us']:.0f}" if d.get("n") else "—"
 
+    names = [name for name, _, _ in STAGES]
     lines = [
-        "| period | codec | receive → reply p50 / p99 (µs) | → sendto called | driver part "
-        "| decode | session | core | command | encode+send | held / asked (s) | ended early by "
-        "| load |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| period | codec | receive → reply p50 / p99 (µs) | arrival → reply | → sendto called "
+        "| driver part | "
+        + " | ".join(n.replace("_", " ") for n in names)
+        + " | held / asked (s) | slowest late reply | ended early by | load |",
+        "| --- " * (len(names) + 10) + "|",
     ]
     for r in runs:
         st = r["stages_commanding"]
         lines.append(
             f"| {r['send_period_ms']} ms | {r['codec']} | {pair(r['receive_to_reply_commanding'])} "
+            f"| {pair(r['arrival_to_reply_commanding'])} "
             f"| {pair(r['receive_to_send_call_commanding'])} "
             f"| {pair(r['driver_part_commanding'])} | "
-            + " | ".join(
-                pair(st[k]) for k in ("decode", "session", "core", "command", "encode_send")
-            )
+            + " | ".join(pair(st[k]) for k in names)
             + f" | {r['commanding_held_s']:.1f} / {r['commanding_s']:.0f} "
+            f"| {_slowest_text(r['late_replies'])} "
             f"| {_ended_early_by(r)} | {r['load_average'][0]:.1f} |"
         )
     return "\n".join(lines)
+
+
+def _steal_text(steal: dict) -> str:
+    def one(v: float | None) -> str:
+        return "—" if v is None else f"{v:.2f}"
+
+    return f"{one(steal.get('client'))} / {one(steal.get('robot'))}"
+
+
+def _slowest_text(late: list[dict]) -> str:
+    """The slowest late reply: the robot's latency, the daemon's split of it, the cause."""
+    if not late:
+        return "none late"
+    r = late[0]
+    d = r["daemon"]
+    split = ""
+    if d is not None:
+        split = (
+            f" ({d['queued']} queued + {d['woken_late']} woken late + {d['gil']} GIL + "
+            f"{d['cycle']} cycle)"
+        )
+    if r["robot_latency_us"] is None:
+        after = d["arrival_to_sent_us"] / 1e3
+        return f"lost (answered {after:.2f} ms after arrival{split}): {r['cause']}"
+    return f"{r['robot_latency_us'] / 1e3:.2f} ms{split}: {r['cause']}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -404,7 +609,7 @@ def main(argv: list[str] | None = None) -> int:
         periods = args.periods or [5, 2, 1]
         result = {
             "decode": decode_cost(),
-            "runs": [in_process(p, args.seconds, c) for p in periods for c in args.codec],
+            "runs": [in_process(p, args.seconds, c, args.out) for p in periods for c in args.codec],
         }
         args.out.mkdir(parents=True, exist_ok=True)
         name = (
@@ -420,8 +625,10 @@ def main(argv: list[str] | None = None) -> int:
         "| send period | commanding held / asked | replies / expected "
         "| lost replies while commanding "
         "| latency p50 / p99 / max (µs) | daemon response p50 / p99 / max (µs), missed "
+        "| daemon woken late p99 / max (µs) | steal daemon / robot CPU (s) "
+        "| slowest late reply: cause "
         "| roll-outs | daemon ended by | load avg |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for r in rows:
         rb, lat, t = r["robot"], r["robot"]["latency_us"], r["daemon"]["timing"]
@@ -432,6 +639,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{rb['expected_replies']} | {rb['missed_while_commanding']} | {lat['p50']:.0f} / "
             f"{lat['p99']:.0f} / {lat['max']:.0f} | {t['lateness_p50_us']:.0f} / "
             f"{t['lateness_p99_us']:.0f} / {t['lateness_max_us']:.0f}, {t['missed_deadlines']} "
+            f"| {t['wake_late_p99_us']:.0f} / {t['wake_late_max_us']:.0f} "
+            f"| {_steal_text(r['steal_s'])} | {_slowest_text(r['late_replies'])} "
             f"| {r['daemon']['completed']} | {r['daemon']['fault']} | "
             f"{r['loadavg_before'][0]:.1f} |"
         )

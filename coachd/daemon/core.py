@@ -65,6 +65,7 @@ from coachd.daemon.timing import (
     Pacer,
     StealMonitor,
     TimingSummary,
+    current_cpu,
 )
 from coachd.drivers.base import Clocking, Driver, JointState, Lifecycle, LifecycleError
 from coachd.errors import CoachdError
@@ -419,13 +420,13 @@ class DaemonCore:
             in_fault = phase is Phase.FAULT
             # (3)–(5): interpolate, Ruckig, the safety gate, the clamp — one call
             r = self.numeric.step(mode, self.time, plan_time, self._stopping, in_fault)
-            if executing:
-                self.executor.reached(self.numeric.sample)
             if (r & FILTER_ERROR or (r >> VERDICT_SHIFT) & 3 == 2) and not in_fault:
                 self._enter_fault()  # the kernel already replaced the refused step by a stop
-            finished = bool(r & FINISHED)
-            drv.write(self.command)  # (6)
+            drv.write(self.command)  # (6): the robot-clocked reply goes out here
             stamps[4] = clock()
+            if executing:  # bookkeeping, after the reply
+                self.executor.reached(self.numeric.sample)
+            finished = bool(r & FINISHED)
             if phase in (Phase.EXECUTING, Phase.SETTLING):
                 self._record_due(lateness)  # (7)
             self._advance(finished)
@@ -437,22 +438,24 @@ class DaemonCore:
             self._abort = False
             self._finish_rollout(completed=False)
         work = clock() - t0
+        pacer = self.pacer
+        woke_late, gil_wait, wake_cpu = pacer.woke_late_ns, pacer.gil_wait_ns, pacer.wake_cpu
         if not self_clocked:  # robot-clocked: how long the robot waited, packet in → reply out
-            lateness = int(stamps[4] - t0) if stamps[4] else 0
+            # from when its datagram was there for a waiting daemon (a driver that has the
+            # kernel's arrival stamp: FRI), which waking the daemon may have left well behind;
+            # one queued behind the cycle before counts from the read (that cycle's overrun
+            # is its own miss, counted once). Read after the reply: the driver stamps then.
+            ready = getattr(drv, "ready_ns", 0) or t0
+            self._cycle_start_ns = ready  # the robot's next datagram: one period after
+            lateness = int(stamps[4] - ready) if stamps[4] else 0
+            # after the receive: the kernel woke the daemon late, then it waited for the GIL
+            woke_late = getattr(drv, "woke_late_ns", 0)
+            gil_wait = getattr(drv, "gil_wait_ns", 0)
+            # a late one: the CPU whose steal time to look at (the pacer does not run here)
+            wake_cpu = current_cpu() if lateness >= pacer.period_ns // 2 and current_cpu else -1
         if self.executor.swaps != swaps:
             flags |= SWAPPED
-        pacer = self.pacer
-        self.stats.record(
-            lateness,
-            work,
-            t0,
-            stamps,
-            flags,
-            pacer.woke_late_ns,
-            pacer.gil_wait_ns,
-            between,
-            pacer.wake_cpu,
-        )
+        self.stats.record(lateness, work, t0, stamps, flags, woke_late, gil_wait, between, wake_cpu)
         if self.stats.consecutive_misses >= self.config.max_consecutive_misses:
             self.gate.fault(
                 self.time,

@@ -4,8 +4,9 @@
 // pure-Python reference of exactly these two steps (fast_decode.py, command_template.py), and
 // tests hold the two to identical values and bytes.
 //
-// Real-time rules for read() and send(): no allocation, no lock, no Python object, one system
-// call (sendto). Every buffer is a numpy array handed over once at construction.
+// Real-time rules for read(), send() and receive(): no allocation, no lock, no Python object,
+// one system call (sendto, recvmsg). Every buffer is a numpy array handed over once at
+// construction.
 #include <nanobind/nanobind.h>
 #include <nanobind/ndarray.h>
 #include <nanobind/stl/array.h>
@@ -14,6 +15,8 @@
 #include <arpa/inet.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
+#include <time.h>
 
 #include <array>
 #include <cerrno>
@@ -29,6 +32,7 @@ namespace nb = nanobind;
 using Vec = nb::ndarray<double, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using Bytes = nb::ndarray<uint8_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 using U64Vec = nb::ndarray<uint64_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
+using I64Vec = nb::ndarray<int64_t, nb::numpy, nb::ndim<1>, nb::c_contig, nb::device::cpu>;
 
 namespace {
 
@@ -166,10 +170,16 @@ class MonitoringReader {
       c[3] = l.nsec[0] >= 0 ? varint_at(p, l.nsec[0], l.nsec[1]) : 0;
       if (l.measured >= 0) std::memcpy(measured_.data(), tmp, sizeof(double) * n_);
       if (l.ipo >= 0) std::memcpy(ipo_.data(), tmp + n_, sizeof(double) * n_);
+      last_has_stamp_ = l.sec[0] >= 0;
+      last_has_ipo_ = l.ipo >= 0;
       return l.id;
     }
     return kNoLayout;
   }
+
+  // what the layout of the last successful read() carried
+  bool last_has_stamp() const { return last_has_stamp_; }
+  bool last_has_ipo() const { return last_has_ipo_; }
 
  private:
   static bool fits(const Layout& l, const uint8_t* p) {
@@ -195,6 +205,7 @@ class MonitoringReader {
   int n_;
   bool framed_;
   mutable std::vector<double> scratch_;
+  mutable bool last_has_stamp_ = false, last_has_ipo_ = false;
   std::vector<Layout> layouts_;
 };
 
@@ -210,6 +221,8 @@ class CommandWriter {
     if (tx.shape(0) < size_t(max_length())) throw std::invalid_argument("CommandWriter: tx too small");
     std::memset(&peer_, 0, sizeof peer_);
   }
+
+  double* joints() { return joints_.data(); }
 
   int max_length() const { return (framed_ ? 8 : 0) + 2 + 1 + 5 + 2 * 6 + data_len_; }
 
@@ -279,6 +292,70 @@ class CommandWriter {
   bool has_peer_ = false;
 };
 
+
+int64_t now_ns(clockid_t clock) {
+  timespec t;
+  clock_gettime(clock, &t);
+  return int64_t(t.tv_sec) * 1000000000 + t.tv_nsec;
+}
+
+// One datagram received into rx with recvmsg, with when it arrived: the kernel's receive
+// stamp (SO_TIMESTAMPNS on the socket; CLOCK_REALTIME), moved onto CLOCK_MONOTONIC (Python's
+// perf_counter_ns) by the two clocks read together right after the call. The stamps array:
+//   [0] recvmsg called, [1] the datagram arrived (0: no kernel stamp), [2] recvmsg returned,
+//   [3] the sender's IPv4 address (host order), [4] its port.
+// A datagram that arrived before the call waited for the caller (it was busy); one that
+// arrived after it waited for the kernel (or the hypervisor) to run the caller.
+class DatagramReceiver {
+ public:
+  DatagramReceiver(Bytes rx, I64Vec stamps) : rx_(rx), stamps_(stamps) {
+    if (stamps.shape(0) != 5) throw std::invalid_argument("DatagramReceiver: stamps holds 5");
+  }
+
+  // The bytes received, or -errno (-EAGAIN: SO_RCVTIMEO ran out; -EINTR: a signal). Runs
+  // without the GIL (the binding releases it), as Python's own socket calls do.
+  int receive(int fd) {
+    int64_t* s = stamps_.data();
+    iovec iov{rx_.data(), rx_.shape(0)};
+    msghdr msg{};
+    sockaddr_in from{};
+    msg.msg_name = &from;
+    msg.msg_namelen = sizeof from;
+    msg.msg_iov = &iov;
+    msg.msg_iovlen = 1;
+    msg.msg_control = control_;
+    msg.msg_controllen = sizeof control_;
+    s[0] = now_ns(CLOCK_MONOTONIC);
+    ssize_t n = ::recvmsg(fd, &msg, 0);
+    int64_t real = now_ns(CLOCK_REALTIME), mono = now_ns(CLOCK_MONOTONIC);
+    if (n < 0) return -errno;
+    s[1] = 0;
+    s[2] = mono;
+    for (cmsghdr* c = CMSG_FIRSTHDR(&msg); c != nullptr; c = CMSG_NXTHDR(&msg, c)) {
+      if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS &&
+          c->cmsg_len >= CMSG_LEN(sizeof(timespec))) {
+        timespec k;
+        std::memcpy(&k, CMSG_DATA(c), sizeof k);
+        int64_t stamp = int64_t(k.tv_sec) * 1000000000 + k.tv_nsec;
+        int64_t arrived = mono - (real - stamp);
+        s[1] = arrived < mono ? arrived : mono;  // a clock step must not put it in the future
+      }
+    }
+    s[3] = from.sin_family == AF_INET ? int64_t(ntohl(from.sin_addr.s_addr)) : -1;
+    s[4] = from.sin_family == AF_INET ? int64_t(ntohs(from.sin_port)) : -1;
+    return int(n);
+  }
+
+  const int64_t* stamps() const { return stamps_.data(); }
+
+ private:
+  Bytes rx_;
+  I64Vec stamps_;
+  alignas(cmsghdr) char control_[CMSG_SPACE(sizeof(timespec)) + 64];
+};
+
+#include "fri_session.hpp"
+
 }  // namespace
 
 NB_MODULE(_fri, m) {
@@ -300,6 +377,32 @@ NB_MODULE(_fri, m) {
       .def("clear", &MonitoringReader::clear)
       .def("__len__", &MonitoringReader::size)
       .def("read", &MonitoringReader::read, nb::arg("n"));
+  nb::class_<DatagramReceiver>(m, "DatagramReceiver")
+      .def(nb::init<Bytes, I64Vec>(), nb::arg("rx"), nb::arg("stamps"))
+      .def("receive", &DatagramReceiver::receive, nb::arg("fd"),
+           nb::call_guard<nb::gil_scoped_release>());
+  m.attr("SLOW") = int(fri_session::SLOW);
+  m.attr("TAKEN") = int(fri_session::TAKEN);
+  m.attr("REPLIED") = int(fri_session::REPLIED);
+  m.attr("DEFERRED") = int(fri_session::DEFERRED);
+  m.attr("SEND_FAILED") = int(fri_session::SEND_FAILED);
+  m.attr("N_REGISTERS") = int(fri_session::N_REGISTERS);
+  nb::class_<SessionStep>(m, "SessionStep")
+      .def(nb::init<DatagramReceiver&, MonitoringReader&, CommandWriter&, I64Vec, Vec, Vec, U64Vec,
+                    Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, Vec, int>(),
+           nb::arg("receiver"), nb::arg("reader"), nb::arg("writer"), nb::arg("registers"),
+           nb::arg("clock"), nb::arg("joint_clock"), nb::arg("counters"),
+           nb::arg("decoded_measured"), nb::arg("decoded_ipo"), nb::arg("measured"),
+           nb::arg("ipo"), nb::arg("position"), nb::arg("target"), nb::arg("history"),
+           nb::arg("state_q"), nb::arg("state_qd"), nb::arg("prev_q"), nb::arg("n_joints"),
+           nb::keep_alive<1, 2>(), nb::keep_alive<1, 3>(), nb::keep_alive<1, 4>())
+      .def("receive", &SessionStep::receive, nb::arg("fd"),
+           nb::call_guard<nb::gil_scoped_release>())
+      // short and never blocking: the GIL is kept (releasing it would let another thread take
+      // it right before the reply goes out)
+      .def("write", &SessionStep::write, nb::arg("fd"), nb::arg("q"), nb::arg("active"))
+      .def("flush", &SessionStep::flush, nb::arg("fd"))
+      .def_prop_ro("last_length", &SessionStep::last_length);
   nb::class_<CommandWriter>(m, "CommandWriter")
       .def(nb::init<Bytes, Vec, int, bool>(), nb::arg("tx"), nb::arg("joints"),
            nb::arg("n_joints"), nb::arg("framed"))
