@@ -150,21 +150,29 @@ def test_a_job_its_thread_finished_after_it_was_superseded_is_never_taken() -> N
     core = build_core(sim_setup(resolve("sim-iiwa"), pace=True))
     planner = core.executor.planner
     w0 = core.executor.plan.weights
-    planner.submit(w0 + 0.01, 1, None, -1)
-    while not planner._in_thread:  # slices until the job is handed to the thread
-        planner.work(time.perf_counter_ns() + 30_000)
+    for version in range(1, 51):
+        planner.submit(w0 + 0.01, version, None, -1)
+        while planner._job is not None and not planner._in_thread:  # slices until the hand-over
+            planner.work(time.perf_counter_ns() + 30_000)
+        if planner._in_thread:
+            break
+        # the thread finished before the slice that launched it polled it (this process was
+        # preempted in between): the job ended in that slice, so hand over another
+        planner.ready = None
+    assert planner._in_thread, "the job was never caught in the planner's thread"
     while planner._native.busy():  # the thread finishes it; nobody has taken it yet
         time.sleep(1e-4)
-    planner.submit(w0 - 0.01, 2, None, -1)
-    planner.collect()  # a cycle's start: nothing of version 2 is done, nothing is planned here
+    planner.submit(w0 - 0.01, version + 1, None, -1)
+    planner.collect()  # a cycle's start: nothing of the newer version is done, nothing planned
     assert planner.busy and planner.ready is None
     while planner.busy:
         planner.work(time.perf_counter_ns() + 30_000)
         planner.collect()
         time.sleep(1e-4)
-    old, new = planner.outcomes
-    assert (old.version, old.accepted) == (1, False) and (new.version, new.accepted) == (2, True)
-    assert planner.ready.latest_version == 2
+    old, new = list(planner.outcomes)[-2:]
+    assert (old.version, old.accepted) == (version, False)
+    assert (new.version, new.accepted) == (version + 1, True)
+    assert planner.ready.latest_version == version + 1
 
 
 def test_a_robot_with_its_own_inverse_kinematics_keeps_the_python_planner() -> None:
