@@ -659,16 +659,19 @@ class FriDriver(Driver):
             + "; ".join(parts)
         )
 
+    def _step_sent(self, sent: int) -> None:
+        """After the compiled step sent (> 0), had nothing to send (0) or failed (< 0)."""
+        if self._owed:
+            self._settle()
+        if sent > 0:
+            self._sent_now()
+        elif sent < 0:
+            self._send_failed()
+
     def _flush(self) -> None:
         step = self._step
         if step is not None:
-            sent = step.flush(self._fd)
-            if self._owed:
-                self._settle()
-            if sent > 0:
-                self._sent_now()
-            elif sent < 0:
-                self._send_failed()
+            self._step_sent(step.flush(self._fd))
             return
         reply, self._pending = self._pending, None
         if reply is not None:
@@ -678,13 +681,7 @@ class FriDriver(Driver):
         self.write_ns = time.perf_counter_ns()
         step = self._step
         if step is not None:  # the command into the pending reply, and sent: one call
-            sent = step.write(self._fd, q_command, self.lifecycle is Lifecycle.ACTIVE)
-            if self._owed:
-                self._settle()
-            if sent > 0:
-                self._sent_now()
-            elif sent < 0:
-                self._send_failed()
+            self._step_sent(step.write(self._fd, q_command, self.lifecycle is Lifecycle.ACTIVE))
             return
         s = self.session
         if self.lifecycle is Lifecycle.ACTIVE:
