@@ -20,7 +20,13 @@ participants, letters and seeds, and records the error after every episode:
   reaction), so that a part of each correction lands on the path still to
   be drawn and the person can see it within the episode
   (``bench/letters_reach.py``: 0 % of a correction does as benchmarked) —
-  alone and with taps every 0.1 s.
+  alone and with taps every 0.1 s;
+* the window plus the basis functions active at the press (c₀ = 1 and 0.5,
+  ``CoachConfig.credit_at_press``): the paper's g_t smoothing a correction
+  ahead of the pen;
+* the paused path (``coachd.learning.paused``): a press holds the pen until
+  the person has seen its correction, and the person looks again only after
+  each press took effect.
 
 Nothing here is tuned: every variant is a fixed point chosen before the run.
 Writes ``bench/results/letters/limits/{results.json, table.md, limits.png}``.
@@ -52,6 +58,7 @@ from letters import (
 
 from coachd.learning.coach import CoachConfig
 from coachd.learning.experiment import coach_letter
+from coachd.learning.paused import PauseConfig
 from coachd.learning.people import PathPerson, Person
 from coachd.learning.tasks.letters import LetterTask, planar_drawing_arm
 
@@ -70,6 +77,11 @@ class Variant:
     # the stretch the person looked at: the stretch drawn since then is corrected too, and a
     # part of the correction lands on the path still to be drawn (bench/letters_reach.py)
     credit_to_pen: bool = False
+    # c₀: the basis functions active at the press credited too (CoachConfig.credit_at_press)
+    credit_at_press: float = 0.0
+    # the paused path (coachd.learning.paused): a press holds the pen until the person, who
+    # now looks again only after each press took effect, has seen the correction
+    paused: bool = False
 
 
 VARIANTS = (
@@ -82,6 +94,9 @@ VARIANTS = (
     Variant("ideal person, held key", press_interval=0.05, ideal=True),
     Variant("credit up to the pen", credit_to_pen=True),
     Variant("credit up to the pen, taps every 0.1 s", press_interval=0.1, credit_to_pen=True),
+    Variant("window + basis at the press, c0 = 1", credit_at_press=1.0),
+    Variant("window + basis at the press, c0 = 0.5", credit_at_press=0.5),
+    Variant("paused path", paused=True),
 )
 PEOPLE = 3  # of bench/letters.py's 5 participants (the sweep is 7 variants × 8 tasks each)
 
@@ -109,6 +124,7 @@ def coach_config(who: Participant, v: Variant, person: Person, e: float) -> Coac
         config = CoachConfig(error_magnitude=e, delay_min=d - 0.02, delay_max=d + 0.02)
     else:
         config = coach_for(who, "person", e)
+    config = replace(config, credit_at_press=v.credit_at_press)
     return replace(config, delay_min=0.0) if v.credit_to_pen else config
 
 
@@ -128,10 +144,11 @@ def run_job(v: Variant, kind: str, what: str, i: int, who: Participant, episodes
     run = coach_letter(
         target,
         policy,
-        PathPerson(person, seed=who.seed * 1000 + ord(char)),
+        PathPerson(person, seed=who.seed * 1000 + ord(char), see_each_press=v.paused),
         arm,
         n_episodes=episodes,
         config=coach_config(who, v, person, e),
+        pause=PauseConfig() if v.paused else None,
     )
     return {
         "variant": v.name,

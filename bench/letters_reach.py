@@ -1,6 +1,7 @@
 """Are corrections visible within the episode? Where each press moves the executed path.
 
-    uv run python bench/letters_reach.py
+    uv run python bench/letters_reach.py             # in process (~30 s)
+    uv run python bench/letters_reach.py --daemon    # and on the daemon: coachd demo --task letters
 
 The paper relies on a correction being "appreciated immediately". For each
 press COACH applied in a guided episode, this replays the primitive with and
@@ -17,10 +18,20 @@ Cases: the letters' refinement (6 letters × 3 participants of
 ``bench/letters.py``, first episode, the person's calibrated window), the
 same with the credit window reaching up to the pen (ages 0 … the person's
 slowest reaction: the stretch drawn since the person looked gets the
-correction too), and the via-point task (2 and 10 DoF, the default person,
+correction too), the same with the window plus the basis functions active
+at the press (``credit_at_press`` = 1, the sim-letters default: the paper's
+g_t smoothing the correction ahead), and the via-point task (2 and 10 DoF, the default person,
 a COACH roll-out of the initial policy): the person judges the tip at the
 via time (0.3 s) and reacts 0.35-0.5 s later, when the 0.5 s movement is
 over, so its corrections can only be seen in the next roll-out.
+
+``--daemon`` runs ``coachd demo --task letters`` (daemon, learner and the
+profile's simulated teacher over the bus) with ``credit_at_press`` = 0 and
+= 1, listens to the policies and roll-out
+records, and measures the same share for every policy the daemon swapped in
+mid-roll-out: of the change from the version it replaced, the share on the
+cycles it then executed. It checks that those cycles drew exactly the new
+version's path.
 Writes ``bench/results/letters/reach/{results.json, table.md}``.
 """
 
@@ -36,9 +47,10 @@ from pathlib import Path
 import numpy as np
 from letters import REFINE, REFINE_E, _letter_seed, coach_for, demos_for, participants
 
-from coachd.learning.coach import CartesianUpdate, Coach
+from coachd.learning.coach import AdviceOutcome, CartesianUpdate, Coach
 from coachd.learning.experiment import LearnerSettings, viapoint_coach
 from coachd.learning.hybrid import RolloutMode, RolloutPlan
+from coachd.learning.paused import execute_paused
 from coachd.learning.people import PathPerson, Population, ViaPointPerson
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.rollout import RolloutResult, execute_rollout
@@ -51,23 +63,32 @@ PEOPLE = 3
 
 def reach(primitive: LinearPrimitive, result: RolloutResult) -> list[tuple[float, float]]:
     """(share of ∫|Δx| after the press, peak after / peak overall) for each applied press."""
-    w = result.plan.weights
+    return reach_of(primitive, result.plan.weights, result.updates, [u.t for u in result.updates])
+
+
+def reach_of(
+    primitive: LinearPrimitive,
+    w: np.ndarray,
+    updates: list[AdviceOutcome],
+    pen_at: list[float],
+) -> list[tuple[float, float]]:
+    """The same, with the pen's phase time at each press given (the paused path holds it)."""
     base = primitive.rollout(w).x
     times = primitive.times
     out = []
-    for u in result.updates:
+    for u, pen in zip(updates, pen_at, strict=True):
         dx = np.linalg.norm(primitive.rollout(w + u.delta_w).x - base, axis=1)
         total, peak = float(dx.sum()), float(dx.max())
         if total <= 0.0:
             continue
-        later = times > u.t + 1e-9
+        later = times > pen + 1e-9
         ahead = float(dx[later].sum()) / total
         peak_ahead = float(dx[later].max()) / peak if later.any() else 0.0
         out.append((ahead, peak_ahead))
     return out
 
 
-def letters_case(reach_to_pen: bool) -> list[tuple[float, float]]:
+def letters_case(reach_to_pen: bool, at_press: float = 0.0) -> list[tuple[float, float]]:
     rows: list[tuple[float, float]] = []
     for i, who in enumerate(participants(PEOPLE)):
         for char in REFINE:
@@ -76,6 +97,7 @@ def letters_case(reach_to_pen: bool) -> list[tuple[float, float]]:
             config = coach_for(who, "person", REFINE_E)
             if reach_to_pen:
                 config = replace(config, delay_min=0.0)
+            config = replace(config, credit_at_press=at_press)
             coach = Coach(
                 2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config
             )
@@ -83,6 +105,24 @@ def letters_case(reach_to_pen: bool) -> list[tuple[float, float]]:
             plan = RolloutPlan(0, RolloutMode.COACH, policy.weights)
             result = execute_rollout(policy, task, plan, teacher=person, coach=coach)
             rows += reach(policy, result)
+    return rows
+
+
+def letters_paused_case() -> list[tuple[float, float]]:
+    """The paused path: every press of the first episode, against the weights it started from."""
+    rows: list[tuple[float, float]] = []
+    for i, who in enumerate(participants(PEOPLE)):
+        for char in REFINE:
+            task = LetterTask(char)
+            policy = task.fit_policy(demos_for(task, who, 5, _letter_seed(char, i)))
+            config = coach_for(who, "person", REFINE_E)
+            coach = Coach(
+                2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config
+            )
+            person = PathPerson(who.person, seed=who.seed * 1000 + ord(char), see_each_press=True)
+            w = policy.weights
+            held = execute_paused(policy, task, w, teacher=person, coach=coach)
+            rows += reach_of(policy, w, held.updates, held.phases)
     return rows
 
 
@@ -100,6 +140,72 @@ def viapoint_case(dofs: int, seeds: int = 5) -> list[tuple[float, float]]:
     return rows
 
 
+def daemon_case(at_press: float, rollouts: int, out: Path) -> list[tuple[float, float]]:
+    """``coachd demo --task letters`` on a bus of its own: the share for each mid-roll-out swap."""
+    import subprocess
+
+    from coachd.bus.messages import Policy, Rollout
+    from coachd.bus.session import BusConfig, open_bus
+    from coachd.launch.processes import coachd_command, free_port
+    from coachd.learner.setup import learning_setup
+
+    setup = learning_setup("sim-letters")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    folder = out / f"daemon_at_press_{at_press:g}"
+    if folder.exists():
+        import shutil
+
+        shutil.rmtree(folder)
+    extra = ["--set", f"learner.coach.credit_at_press={at_press}"]
+    cmd = coachd_command(
+        "demo", "--task", "letters", "--rollouts", str(rollouts), "--out", str(folder),
+        "--no-record", "--bus", endpoint, *extra,
+    )  # fmt: skip
+    bus = open_bus(BusConfig(endpoint=endpoint), "client", setup.dims)
+    box = bus.mailbox(Policy, Rollout)
+    policies: dict[int, np.ndarray] = {}
+    records: list[Rollout] = []
+    demo = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        end = time.monotonic() + 120 + 30 * rollouts
+        while time.monotonic() < end:
+            msg = box.get(0.2)
+            if isinstance(msg, Policy):
+                policies[msg.version] = np.asarray(msg.weights)
+            elif isinstance(msg, Rollout):
+                records.append(msg)
+            if msg is None and demo.poll() is not None:
+                break
+    finally:
+        if demo.poll() is None:
+            demo.terminate()
+        _, err = demo.communicate(timeout=60)
+        bus.close()
+    if demo.returncode != 0:
+        raise SystemExit(f"coachd demo failed ({demo.returncode}): {err[-1500:]}")
+    policy = setup.primitive
+    rows: list[tuple[float, float]] = []
+    for rec in records:
+        if not rec.completed:
+            continue
+        run = ~np.asarray(rec.settling)
+        x, used = np.asarray(rec.x_task)[run], np.asarray(rec.version)[run]
+        for k in np.nonzero(np.diff(used))[0] + 1:  # the first cycle of a swapped-in version
+            old, new = int(used[k - 1]), int(used[k])
+            if old not in policies or new not in policies:
+                continue  # published before this session heard it
+            path = policy.rollout(policies[new]).x
+            cycles = np.nonzero(used == new)[0]
+            if not np.allclose(x[cycles], path[cycles], atol=1e-9):
+                raise SystemExit(f"roll-out {rec.index}: version {new} did not draw its own path")
+            dx = np.linalg.norm(path - policy.rollout(policies[old]).x, axis=1)
+            total, peak = float(dx.sum()), float(dx.max())
+            if total <= 0.0:
+                continue
+            rows.append((float(dx[k:].sum()) / total, float(dx[k:].max()) / peak))
+    return rows
+
+
 def summary(rows: list[tuple[float, float]]) -> dict:
     a = np.array(rows) if rows else np.zeros((0, 2))
     return {
@@ -113,21 +219,37 @@ def summary(rows: list[tuple[float, float]]) -> dict:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--out", type=Path, default=OUT)
+    ap.add_argument("--daemon", action="store_true", help="also on the daemon (coachd demo)")
+    ap.add_argument("--rollouts", type=int, default=3, help="--daemon: roll-outs per run")
     args = ap.parse_args(argv)
+    load_before = list(os.getloadavg())
     t0 = time.perf_counter()
     cases = {
         "letters, refinement (calibrated window)": letters_case(False),
         "letters, refinement, credit up to the pen": letters_case(True),
+        "letters, refinement, window + basis at the press (c₀ = 1)": letters_case(False, 1.0),
+        "letters, refinement, window + basis at the press (c₀ = 0.5)": letters_case(False, 0.5),
+        "letters, refinement, paused path": letters_paused_case(),
         "via-point 2 DoF (DMP)": viapoint_case(2),
         "via-point 10 DoF (DMP)": viapoint_case(10),
     }
+    if args.daemon:
+        args.out.mkdir(parents=True, exist_ok=True)
+        for c0 in (0.0, 1.0):
+            cases[f"daemon, sim-letters, credit_at_press = {c0:g}"] = daemon_case(
+                c0, args.rollouts, args.out
+            )
     rows = {name: summary(r) for name, r in cases.items()}
     lines = [
-        "| case | presses applied | path change on the remaining horizon (median share of "
-        "∫\\|Δx\\|) | mean | peak ahead / peak overall (median) |",
+        "| case | presses applied (daemon: policies swapped in mid-roll-out) | path change on "
+        "the remaining horizon (median share of ∫\\|Δx\\|) | mean | peak ahead / peak overall "
+        "(median) |",
         "| --- | --- | --- | --- | --- |",
     ]
     for name, s in rows.items():
+        if not s["presses"]:
+            lines.append(f"| {name} | 0 | — | — | — |")
+            continue
         lines.append(
             f"| {name} | {s['presses']} | {100 * s['ahead_share_median']:.1f} % "
             f"| {100 * s['ahead_share_mean']:.1f} % | {100 * s['peak_ahead_median']:.1f} % |"
@@ -137,7 +259,11 @@ def main(argv: list[str] | None = None) -> int:
     doc = {
         "benchmark": "letters_reach",
         "wall_time_s": time.perf_counter() - t0,
-        "machine": {"cpus": os.cpu_count(), "load_average": list(os.getloadavg())},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "load_average_before": load_before,
+            "load_average": list(os.getloadavg()),
+        },
         "cases": rows,
     }
     (args.out / "results.json").write_text(json.dumps(doc, indent=1))

@@ -623,6 +623,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="skip the Cartesian and PI-BB rows (they take most of the time)",
     )
+    ap.add_argument(
+        "--cartesian-pibb-only",
+        action="store_true",
+        help="only the Cartesian and PI-BB rows (the complement of --joint-pi2-only; write "
+        "them to their own --out)",
+    )
     ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--worker", help=argparse.SUPPRESS)
@@ -637,6 +643,8 @@ def main(argv: list[str] | None = None) -> int:
     conds = conditions(args.quick, tuple(args.dofs))
     if args.joint_pi2_only:
         conds = [c for c in conds if c.space == "joint" and c.updater == "pi2"]
+    if args.cartesian_pibb_only:
+        conds = [c for c in conds if c.space == "cartesian" or c.updater == "pibb"]
     t0 = time.perf_counter()
     results = run_all(conds, n_runs, n_rollouts, max(1, args.workers), args.out)
     wall = time.perf_counter() - t0
@@ -653,7 +661,8 @@ def main(argv: list[str] | None = None) -> int:
             "unchanged mean:\n\n" + sweep
         )
     args.out.mkdir(parents=True, exist_ok=True)
-    figures = plots(summary, args.out)
+    # the subset has no joint-space hybrid rows to plot (the main run's figures stay)
+    figures = [] if args.cartesian_pibb_only else plots(summary, args.out)
     defaults = LearnerSettings()
     doc = {
         "benchmark": "viapoint",

@@ -161,3 +161,33 @@ def test_alg3_on_the_10dof_via_point_dmp():
     # the start is untouched and the movement still ends at the goal
     np.testing.assert_allclose(tip_after[0], tip_before[0], atol=1e-12)
     assert np.linalg.norm(tip_after[-1] - tip_before[-1]) < 0.2 * np.linalg.norm(delta)
+
+
+def test_credit_at_press_moves_the_pen_where_it_is_as_well_as_where_the_person_looked():
+    """c₀ > 0 (Alg. 2 line 14's weight of g_t): a share of the correction lands ahead of the pen."""
+    promp = line_promp()
+    before = promp.rollout().x
+    changes = {}
+    for c0 in (0.0, 1.0):
+        coach = coach_for(
+            promp, CartesianUpdate(promp.weight_scale), error_magnitude=0.1, credit_at_press=c0
+        )
+        run_until(coach, promp, 0.5)
+        outcome = coach.advise(0.495, [1, 0])  # stamped between two samples, as a press is
+        assert outcome is not None and outcome.credited_samples == 18  # ages 0.105 … 0.275 s
+        changes[c0] = promp.rollout(promp.weights + outcome.delta_w).x[:, 0] - before[:, 0]
+    ahead = promp.times > 0.5
+    window_only, with_press = np.abs(changes[0.0]), np.abs(changes[1.0])
+    assert window_only[ahead].sum() < 0.05 * window_only.sum()  # behind the pen
+    assert with_press[ahead].sum() > 0.2 * with_press.sum()  # now also at and ahead of it
+    assert np.all(changes[1.0][(promp.times > 0.45) & (promp.times < 0.55)] > 0)
+    # after the movement has ended there is no pen left to move: the window alone
+    coach = coach_for(promp, CartesianUpdate(promp.weight_scale), credit_at_press=1.0)
+    run_until(coach, promp, 1.0)
+    late = coach.advise(1.2, [1, 0])
+    plain = coach_for(promp, CartesianUpdate(promp.weight_scale))
+    run_until(plain, promp, 1.0)
+    assert late is not None
+    np.testing.assert_array_equal(late.delta_w, plain.advise(1.2, [1, 0]).delta_w)
+    with pytest.raises(ParameterError, match="credit_at_press"):
+        CoachConfig(credit_at_press=-1.0)

@@ -125,3 +125,36 @@ def test_letters_limits_sweep_varies_one_thing_and_measures_every_episode(monkey
     summary = ll.summarise(rows, (base, held))
     assert summary[held.name]["refine_decrease_pct"][0] == 0.0
     assert f"| {held.name} |" in ll.table(summary)
+
+
+def test_the_paused_path_holds_the_pen_so_each_later_press_moves_it_at_once():
+    """coachd.learning.paused: after the first press of a stop, corrections land at the pen."""
+    from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig
+    from coachd.learning.paused import execute_paused
+    from coachd.learning.people import SCREEN_POPULATION, PathPerson
+
+    task = LetterTask("c")
+    rng = np.random.default_rng(0)
+    policy = task.fit_policy(
+        [synthetic_demonstration(task.reference_path, rng, task.duration) for _ in range(5)]
+    )
+    person = SCREEN_POPULATION.draw(np.random.default_rng(5000), extent=1.0)
+    config = CoachConfig(error_magnitude=0.05, delay_min=0.3, delay_max=0.5)
+    w0 = policy.weights
+    runs = []
+    for _ in range(2):  # seeded: the same person, the same episode
+        coach = Coach(2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config)
+        teacher = PathPerson(person, seed=7, see_each_press=True)
+        runs.append(execute_paused(policy, task, w0, teacher=teacher, coach=coach))
+    held = runs[0]
+    np.testing.assert_array_equal(held.final_weights, runs[1].final_weights)
+    assert held.stops >= 1 and held.paused_s > 0.0 and len(held.updates) > held.stops
+    assert len(held.phases) == len(held.updates)
+    base = policy.rollout(w0).x
+    ahead_shares = []
+    for u, pen in zip(held.updates, held.phases, strict=True):
+        dx = np.linalg.norm(policy.rollout(w0 + u.delta_w).x - base, axis=1)
+        ahead_shares.append(dx[policy.times > pen].sum() / dx.sum())
+    # presses during a stop are credited to the held phase: about half their change is ahead
+    assert np.median(ahead_shares) > 0.3
+    assert task.error(policy.rollout(held.final_weights).x) < task.error(base)

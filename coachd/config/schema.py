@@ -383,6 +383,12 @@ class Coach(Section):
     max_alpha: Annotated[float, Field(ge=1e-6, le=10)] = Field(
         _COACH.max_alpha, description="upper bound of α"
     )
+    credit_at_press: Annotated[float, Field(ge=0, le=10)] = Field(
+        _COACH.credit_at_press,
+        description="weight of the basis functions active when a press arrives, added to the "
+        "reaction window's (which sums to 1): the correction reaches the pen and the path still "
+        "to be drawn, as well as what the person saw (docs/learning.md); 0: the window only",
+    )
 
 
 class Learner(Section):

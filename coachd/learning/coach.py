@@ -44,6 +44,12 @@ class CoachConfig:
     delay_min: float = 0.10  # credited ages, seconds
     delay_max: float = 0.28
     max_alpha: float = 1.0
+    # c₀ of Alg. 2 line 14: the weight of g_t, the basis vector active when the press
+    # arrives, added to the reaction-time window's (which sums to 1). The paper's basis
+    # functions smooth a correction ahead of the pen; ours are narrower than a person's
+    # reaction time, so without it a correction lands only where the person looked, behind
+    # the pen (bench/letters_reach.py). 0: the window alone (the default; via-point, ball).
+    credit_at_press: float = 0.0
 
     def __post_init__(self) -> None:
         e = np.atleast_1d(as_finite_array("error_magnitude", self.error_magnitude))
@@ -57,6 +63,7 @@ class CoachConfig:
                 f"need 0 <= delay_min < delay_max, got {self.delay_min}, {self.delay_max}"
             )
         check_range("max_alpha", self.max_alpha, 1e-6, 10.0)
+        check_range("credit_at_press", self.credit_at_press, 0.0, 10.0)
 
     def magnitudes(self, n_task: int) -> FloatArray:
         e = np.atleast_1d(np.asarray(self.error_magnitude, dtype=float))
@@ -74,11 +81,26 @@ class Credit:
     n_samples: int  # how many past samples received credit
 
 
+# The sample "active at the press": the newest recorded one, if no older than this. In
+# process it is the sample just run; the learner records the daemon's state messages, a few
+# ms behind. A press after the movement ended has none (nothing is left to smooth ahead).
+PRESS_SAMPLE_MAX_AGE = 0.1  # s
+
+
 class CreditAssigner:
     """Ring buffer of past samples; allocation-free ``record``."""
 
-    def __init__(self, n_basis: int, n_out: int, dt: float, delay_min: float, delay_max: float):
+    def __init__(
+        self,
+        n_basis: int,
+        n_out: int,
+        dt: float,
+        delay_min: float,
+        delay_max: float,
+        at_press: float = 0.0,
+    ):
         self.delay_min, self.delay_max = float(delay_min), float(delay_max)
+        self.at_press = float(at_press)
         capacity = int(np.ceil(self.delay_max / dt)) + 2
         self._t = np.full(capacity, -np.inf)
         self._g = np.zeros((capacity, n_basis))
@@ -108,7 +130,14 @@ class CreditAssigner:
         if n == 0:
             return None
         c = mask / n  # uniform delay density
-        return Credit(c @ self._g, c @ self._y, n)
+        phi = c @ self._g
+        if self.at_press > 0.0:
+            newest = (self._head - 1) % self._t.size
+            # a press is stamped between two samples: the newest may be a step after it
+            if abs(t_advice - self._t[newest]) <= PRESS_SAMPLE_MAX_AGE + 1e-9:
+                phi = phi + self.at_press * self._g[newest]
+        # the action corrected is the one the person saw: the window's
+        return Credit(phi, c @ self._y, n)
 
 
 class HumanFeedbackModel:
@@ -197,7 +226,12 @@ class Coach:
         self.e = self.config.magnitudes(self.n_task)
         self.model = HumanFeedbackModel(self.n_task, self.n_basis, self.config.beta)
         self.credit = CreditAssigner(
-            self.n_basis, self.n_out, self.dt, self.config.delay_min, self.config.delay_max
+            self.n_basis,
+            self.n_out,
+            self.dt,
+            self.config.delay_min,
+            self.config.delay_max,
+            self.config.credit_at_press,
         )
 
     @property

@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 from coachd.errors import ParameterError
 from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig, JointSpaceUpdate
 from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, RolloutPlan
+from coachd.learning.paused import PauseConfig, execute_paused
 from coachd.learning.policy_search import PI2, PIBB, NoiseSchedule, PolicyUpdater
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.promp import ProMP
@@ -232,13 +233,16 @@ def coach_letter(
     *,
     n_episodes: int,
     config: CoachConfig | None = None,
+    pause: PauseConfig | None = None,
 ) -> CoachRun:
     """COACH alone on a letter policy (paper §6.1): n episodes of corrections.
 
     The teacher watches the pen target (the 3-DoF arm and the UR5 reach every
     point of the letters exactly; the worst IK residual is reported), and
     each episode's error is measured on the executed path of the corrected
-    policy.
+    policy. With ``pause`` the episodes follow the paused-path protocol
+    (:mod:`coachd.learning.paused`): a press holds the pen until the person
+    has seen its correction.
     """
     config = config or CoachConfig(error_magnitude=0.05)
     coach = Coach(2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config)
@@ -246,13 +250,21 @@ def coach_letter(
     path, worst = arm.execute(policy.rollout(w).x)
     errors, presses, weights, paths = [task.error(path)], [], [w.copy()], [path]
     for episode in range(n_episodes):
-        plan = RolloutPlan(episode, RolloutMode.COACH, w)
-        result = execute_rollout(policy, task, plan, teacher=teacher, coach=coach, episode=episode)
-        w = result.final_weights
+        if pause is not None:
+            held = execute_paused(
+                policy, task, w, teacher=teacher, coach=coach, episode=episode, config=pause
+            )
+            w, n_presses = held.final_weights, held.presses
+        else:
+            plan = RolloutPlan(episode, RolloutMode.COACH, w)
+            result = execute_rollout(
+                policy, task, plan, teacher=teacher, coach=coach, episode=episode
+            )
+            w, n_presses = result.final_weights, result.presses
         path, residual = arm.execute(policy.rollout(w).x)
         worst = max(worst, residual)
         errors.append(task.error(path))
-        presses.append(result.presses)
+        presses.append(n_presses)
         weights.append(w.copy())
         paths.append(path)
     return CoachRun(np.array(errors), np.array(presses, dtype=float), weights, paths, worst)

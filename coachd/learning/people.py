@@ -250,9 +250,12 @@ class PathPerson:
     changes the path behind the pen, so it sees its effect in the next episode.
     """
 
-    def __init__(self, person: Person, seed: int | None = None):
+    def __init__(self, person: Person, seed: int | None = None, *, see_each_press: bool = False):
         self.person = person
         self.rng = np.random.default_rng(seed)
+        # the paused path (coachd.learning.paused): after pressing, the person looks again
+        # only once the press has moved the pen, one press_interval after it arrived
+        self.see_each_press = see_each_press
         self._pending: list[Advice] = []
         self._episode = 0
         self._watching = True
@@ -304,6 +307,8 @@ class PathPerson:
             self.presses += int(np.count_nonzero(h))
         if n > 1:  # busy pressing: the next look follows the burst
             self._next_look = t + n * p.press_interval
+        if self.see_each_press and n > 0:
+            self._next_look = max(self._next_look, t + delay + n * p.press_interval)
 
     @property
     def latest_delivery(self) -> float:

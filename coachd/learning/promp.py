@@ -34,6 +34,7 @@ class ProMP(LinearPrimitive):
     ):
         super().__init__(tuple(dims), n_basis, duration, dt)
         self.phase = self.times / self.duration
+        self.overlap = float(overlap)
         # Centres reach half a spacing past both ends: a normalised basis centred
         # exactly on 0 and 1 cannot hold the end points (10x larger error there).
         margin = 0.5 / max(self.n_basis - 1, 1)

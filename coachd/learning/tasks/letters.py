@@ -209,6 +209,7 @@ class LetterTask(Task):
     dt: float = 0.01
     n_basis: int = 30
     n_reference: int = 200
+    overlap: float = 0.6  # basis width σ in units of the centre spacing (coachd.learning.basis)
 
     @property
     def task_axes(self) -> tuple[str, ...]:  # type: ignore[override]
@@ -225,7 +226,13 @@ class LetterTask(Task):
         return path_reference(times, self.reference_path, search_window=0.1)
 
     def new_policy(self) -> ProMP:
-        return ProMP(("x", "y"), duration=self.duration, dt=self.dt, n_basis=self.n_basis)
+        return ProMP(
+            ("x", "y"),
+            duration=self.duration,
+            dt=self.dt,
+            n_basis=self.n_basis,
+            overlap=self.overlap,
+        )
 
     def initial_primitive(self) -> ProMP:
         raise ParameterError("a letter policy comes from demonstrations: use fit_policy()")
@@ -264,6 +271,12 @@ def to_task_frame(policy: ProMP, arm: DrawingArm) -> ProMP:
     The ProMP basis is normalised (Σ g = 1), so x' = c + s·x is exactly the
     policy with weights c + s·w.
     """
-    out = ProMP(policy.layout.dims, duration=policy.duration, dt=policy.dt, n_basis=policy.n_basis)
+    out = ProMP(
+        policy.layout.dims,
+        duration=policy.duration,
+        dt=policy.dt,
+        n_basis=policy.n_basis,
+        overlap=policy.overlap,
+    )
     out.weights = arm.centre[: policy.n_dims, None] + arm.scale * policy.weights
     return out
