@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -24,6 +25,7 @@ import numpy as np
 
 from coachd.learning.coach import CoachConfig
 from coachd.learning.experiment import CoachRun, coach_letter
+from coachd.learning.paused import PauseConfig
 from coachd.learning.people import SCREEN_POPULATION, PathPerson, Person
 from coachd.learning.reaction import ReactionProfile
 from coachd.learning.tasks.letters import (
@@ -106,12 +108,12 @@ def participants(n: int) -> list[Participant]:
     return out
 
 
-def make_teacher(who: Participant, kind: str, char: str):  # type: ignore[no-untyped-def]
+def make_teacher(who: Participant, kind: str, char: str, paused: bool = False):  # type: ignore[no-untyped-def]
     if kind == "old":
         return TrajectoryTeacher(who.teacher)
     # one stream per participant and letter: a lapse in one letter's episode says nothing of
     # the same episode of another letter
-    return PathPerson(who.person, seed=who.seed * 1000 + ord(char))
+    return PathPerson(who.person, seed=who.seed * 1000 + ord(char), see_each_press=paused)
 
 
 def coach_for(who: Participant, kind: str, e: float) -> CoachConfig:
@@ -140,7 +142,9 @@ def _window(who: Participant, kind: str) -> list[float]:
     return [c.delay_min, c.delay_max]
 
 
-def refine(char: str, who: Participant, i: int, arm_factory, kind: str, e: float) -> dict:  # type: ignore[no-untyped-def]
+def refine(  # type: ignore[no-untyped-def]
+    char: str, who: Participant, i: int, arm_factory, kind: str, e: float, paused: bool = False
+) -> dict:
     task = LetterTask(char)
     arm = arm_factory()
     demos = demos_for(task, who, 10, _letter_seed(char, i))
@@ -148,23 +152,34 @@ def refine(char: str, who: Participant, i: int, arm_factory, kind: str, e: float
     run = coach_letter(
         task,
         policy,
-        make_teacher(who, kind, char),
+        make_teacher(who, kind, char, paused),
         arm,
         n_episodes=5,
         config=coach_for(who, kind, e),
+        pause=PauseConfig() if paused else None,
     )
     more = task.fit_policy(demos)
     more_path, _ = arm.execute(more.rollout().x)
     return {"run": run, "more_demos_error": task.error(more_path), "more_path": more_path}
 
 
-def reuse(src: str, dst: str, who: Participant, i: int, arm_factory, kind: str, e: float) -> dict:  # type: ignore[no-untyped-def]
+def reuse(  # type: ignore[no-untyped-def]
+    src: str,
+    dst: str,
+    who: Participant,
+    i: int,
+    arm_factory,
+    kind: str,
+    e: float,
+    paused: bool = False,
+) -> dict:
     source, target = LetterTask(src), LetterTask(dst)
     arm = arm_factory()
     policy = source.fit_policy(demos_for(source, who, 5, _letter_seed(src, i)))
     coach = coach_for(who, kind, e)
-    teacher = make_teacher(who, kind, dst)
-    run = coach_letter(target, policy, teacher, arm, n_episodes=10, config=coach)
+    teacher = make_teacher(who, kind, dst, paused)
+    pause = PauseConfig() if paused else None
+    run = coach_letter(target, policy, teacher, arm, n_episodes=10, config=coach, pause=pause)
     own = target.fit_policy(demos_for(target, who, 5, _letter_seed(dst, i)))
     own_path, _ = arm.execute(own.rollout().x)
     return {"run": run, "own_demos_error": target.error(own_path)}
@@ -193,17 +208,26 @@ def main(argv: list[str] | None = None) -> int:
         help="person: coachd.learning.people.PathPerson with a calibrated window (default); "
         "old: the fixed-rate TrajectoryTeacher and the default window",
     )
+    ap.add_argument(
+        "--paused",
+        action="store_true",
+        help="the paused-path protocol (coachd.learning.paused): a press holds the pen until "
+        "the person has seen its correction (person teachers only)",
+    )
     ap.add_argument("--refine-e", type=float, default=REFINE_E, help="COACH e for refinement")
     ap.add_argument("--reuse-e", type=float, default=REUSE_E, help="COACH e for reuse")
     ap.add_argument(
         "--arm", choices=("planar_3dof", "ur5"), action="append", help="only this arm (repeatable)"
     )
     args = ap.parse_args(argv)
+    if args.paused and args.teacher != "person":
+        ap.error("--paused needs --teacher person")
     letters = REFINE[:2] if args.quick else REFINE
     pairs = REUSE[:1] if args.quick else REUSE
     people = participants(2 if args.quick else 5)
     arms = {"planar_3dof": planar_drawing_arm, "ur5": ur5_drawing_arm}
     arms = {k: v for k, v in arms.items() if not args.arm or k in args.arm}
+    load_before = list(os.getloadavg())
     t0 = time.perf_counter()
     jobs = [("refine", c, a) for a in arms for c in letters] + [
         ("reuse", p, a) for a in arms for p in pairs
@@ -214,7 +238,7 @@ def main(argv: list[str] | None = None) -> int:
         rows = []
         for i, who in enumerate(people):
             if kind == "refine":
-                r = refine(what, who, i, arms[arm], args.teacher, args.refine_e)
+                r = refine(what, who, i, arms[arm], args.teacher, args.refine_e, args.paused)
                 rows.append(
                     {
                         "participant": who.name,
@@ -225,7 +249,9 @@ def main(argv: list[str] | None = None) -> int:
                 if i == 0:
                     keep[(arm, what)] = r
             else:
-                r = reuse(what[0], what[1], who, i, arms[arm], args.teacher, args.reuse_e)
+                r = reuse(
+                    what[0], what[1], who, i, arms[arm], args.teacher, args.reuse_e, args.paused
+                )
                 rows.append(
                     {
                         "participant": who.name,
@@ -248,6 +274,9 @@ def main(argv: list[str] | None = None) -> int:
         "joins": {c: join_length(c) for c in (*REFINE, *"z2VU")},
         "participants": [asdict(p) for p in people],
         "teacher": args.teacher,
+        "protocol": "paused path" if args.paused else "continuous (the paper's)",
+        "load_average_before": load_before,
+        "load_average_after": list(os.getloadavg()),
         "coach_e": {"refine": args.refine_e, "reuse": args.reuse_e},
         "windows_s": {p.name: _window(p, args.teacher) for p in people},
         "wall_time_s": wall,
@@ -258,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     (args.out / "results.json").write_text(json.dumps(doc, indent=1, default=str))
     md = table(summary, results)
     who = "people (PathPerson, calibrated window)" if args.teacher == "person" else "old teachers"
+    if args.paused:
+        who += ", paused path"
     header = (
         f"Letter writing: {len(people)} simulated {who}, COACH e = {args.refine_e} "
         f"(refinement) / {args.reuse_e} (reuse), {wall:.0f} s. Errors ×10⁻² (DTW, unit-less: "

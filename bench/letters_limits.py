@@ -26,7 +26,11 @@ participants, letters and seeds, and records the error after every episode:
   ahead of the pen;
 * the paused path (``coachd.learning.paused``): a press holds the pen until
   the person has seen its correction, and the person looks again only after
-  each press took effect.
+  each press took effect;
+* the glyph shown twice as large (a full screen's height instead of ~500
+  px): the same pixel thresholds are half the share of the glyph —
+  continuous and paused (``bench/letters_floor.py``: with the participants'
+  own thresholds no corrector that stops at them gets past ~67 %).
 
 Nothing here is tuned: every variant is a fixed point chosen before the run.
 Writes ``bench/results/letters/limits/{results.json, table.md, limits.png}``.
@@ -82,6 +86,8 @@ class Variant:
     # the paused path (coachd.learning.paused): a press holds the pen until the person, who
     # now looks again only after each press took effect, has seen the correction
     paused: bool = False
+    # the glyph shown this many times larger: the same pixels, so every threshold ÷ this
+    display_scale: float = 1.0
 
 
 VARIANTS = (
@@ -97,6 +103,8 @@ VARIANTS = (
     Variant("window + basis at the press, c0 = 1", credit_at_press=1.0),
     Variant("window + basis at the press, c0 = 0.5", credit_at_press=0.5),
     Variant("paused path", paused=True),
+    Variant("glyph shown 2x larger", display_scale=2.0),
+    Variant("glyph shown 2x larger, paused path", display_scale=2.0, paused=True),
 )
 PEOPLE = 3  # of bench/letters.py's 5 participants (the sweep is 7 variants × 8 tasks each)
 
@@ -115,6 +123,8 @@ def person_for(who: Participant, v: Variant) -> Person:
         )
     if v.press_interval is not None:
         p = replace(p, press_interval=v.press_interval)
+    if v.display_scale != 1.0:
+        p = replace(p, threshold=p.threshold / v.display_scale)
     return p
 
 

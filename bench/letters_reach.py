@@ -140,9 +140,11 @@ def viapoint_case(dofs: int, seeds: int = 5) -> list[tuple[float, float]]:
     return rows
 
 
-def daemon_case(at_press: float, rollouts: int, out: Path) -> list[tuple[float, float]]:
-    """``coachd demo --task letters`` on a bus of its own: the share for each mid-roll-out swap."""
+def daemon_case(at_press: float, rollouts: int) -> tuple[list[tuple[float, float]], dict]:
+    """``coachd demo --task letters`` on a bus of its own: the share for each mid-roll-out swap,
+    and what the demo reported (the letter's error per roll-out, the credit window it used)."""
     import subprocess
+    import tempfile
 
     from coachd.bus.messages import Policy, Rollout
     from coachd.bus.session import BusConfig, open_bus
@@ -151,38 +153,42 @@ def daemon_case(at_press: float, rollouts: int, out: Path) -> list[tuple[float, 
 
     setup = learning_setup("sim-letters")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    folder = out / f"daemon_at_press_{at_press:g}"
-    if folder.exists():
-        import shutil
-
-        shutil.rmtree(folder)
-    extra = ["--set", f"learner.coach.credit_at_press={at_press}"]
-    cmd = coachd_command(
-        "demo", "--task", "letters", "--rollouts", str(rollouts), "--out", str(folder),
-        "--no-record", "--bus", endpoint, *extra,
-    )  # fmt: skip
-    bus = open_bus(BusConfig(endpoint=endpoint), "client", setup.dims)
-    box = bus.mailbox(Policy, Rollout)
     policies: dict[int, np.ndarray] = {}
     records: list[Rollout] = []
-    demo = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    try:
-        end = time.monotonic() + 120 + 30 * rollouts
-        while time.monotonic() < end:
-            msg = box.get(0.2)
-            if isinstance(msg, Policy):
-                policies[msg.version] = np.asarray(msg.weights)
-            elif isinstance(msg, Rollout):
-                records.append(msg)
-            if msg is None and demo.poll() is not None:
-                break
-    finally:
-        if demo.poll() is None:
-            demo.terminate()
-        _, err = demo.communicate(timeout=60)
-        bus.close()
-    if demo.returncode != 0:
-        raise SystemExit(f"coachd demo failed ({demo.returncode}): {err[-1500:]}")
+    with tempfile.TemporaryDirectory(prefix="letters_reach_") as tmp:
+        folder = Path(tmp) / "run"
+        cmd = coachd_command(
+            "demo", "--task", "letters", "--rollouts", str(rollouts), "--out", str(folder),
+            "--no-record", "--bus", endpoint,
+            "--set", f"learner.coach.credit_at_press={at_press}",
+        )  # fmt: skip
+        bus = open_bus(BusConfig(endpoint=endpoint), "client", setup.dims)
+        box = bus.mailbox(Policy, Rollout)
+        demo = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            end = time.monotonic() + 120 + 30 * rollouts
+            while time.monotonic() < end:
+                msg = box.get(0.2)
+                if isinstance(msg, Policy):
+                    policies[msg.version] = np.asarray(msg.weights)
+                elif isinstance(msg, Rollout):
+                    records.append(msg)
+                if msg is None and demo.poll() is not None:
+                    break
+        finally:
+            if demo.poll() is None:
+                demo.terminate()
+            _, err = demo.communicate(timeout=60)
+            bus.close()
+        if demo.returncode != 0:
+            raise SystemExit(f"coachd demo failed ({demo.returncode}): {err[-1500:]}")
+        report = json.loads((folder / "summary.json").read_text())
+    demo_said = {
+        "relative_error_per_rollout": report["relative_cost"],
+        "corrections_per_rollout": report["corrections"],
+        "credit_window_s": report["learner"]["credit_window_s"],
+        "credit_window_source": report["learner"]["credit_window_source"],
+    }
     policy = setup.primitive
     rows: list[tuple[float, float]] = []
     for rec in records:
@@ -203,7 +209,7 @@ def daemon_case(at_press: float, rollouts: int, out: Path) -> list[tuple[float, 
             if total <= 0.0:
                 continue
             rows.append((float(dx[k:].sum()) / total, float(dx[k:].max()) / peak))
-    return rows
+    return rows, demo_said
 
 
 def summary(rows: list[tuple[float, float]]) -> dict:
@@ -233,12 +239,11 @@ def main(argv: list[str] | None = None) -> int:
         "via-point 2 DoF (DMP)": viapoint_case(2),
         "via-point 10 DoF (DMP)": viapoint_case(10),
     }
+    daemon_runs = {}
     if args.daemon:
-        args.out.mkdir(parents=True, exist_ok=True)
         for c0 in (0.0, 1.0):
-            cases[f"daemon, sim-letters, credit_at_press = {c0:g}"] = daemon_case(
-                c0, args.rollouts, args.out
-            )
+            name = f"daemon, sim-letters, credit_at_press = {c0:g}"
+            cases[name], daemon_runs[name] = daemon_case(c0, args.rollouts)
     rows = {name: summary(r) for name, r in cases.items()}
     lines = [
         "| case | presses applied (daemon: policies swapped in mid-roll-out) | path change on "
@@ -254,6 +259,13 @@ def main(argv: list[str] | None = None) -> int:
             f"| {name} | {s['presses']} | {100 * s['ahead_share_median']:.1f} % "
             f"| {100 * s['ahead_share_mean']:.1f} % | {100 * s['peak_ahead_median']:.1f} % |"
         )
+    for name, said in daemon_runs.items():
+        errors = ", ".join(f"{v:.2f}" for v in said["relative_error_per_rollout"])
+        window = "–".join(f"{v:.2f}" for v in said["credit_window_s"])
+        lines.append(
+            f"\n{name}: the letter's error after each roll-out, relative to the start: {errors}; "
+            f"credit window {window} s ({said['credit_window_source']})."
+        )
     md = "\n".join(lines)
     args.out.mkdir(parents=True, exist_ok=True)
     doc = {
@@ -265,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
             "load_average": list(os.getloadavg()),
         },
         "cases": rows,
+        "daemon_runs": daemon_runs,
     }
     (args.out / "results.json").write_text(json.dumps(doc, indent=1))
     (args.out / "table.md").write_text(md + "\n")

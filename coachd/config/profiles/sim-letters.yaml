@@ -35,7 +35,7 @@ learner:
   method: coach
   coach:
     error_magnitude: 0.05       # letter units (glyph height 1); 0.2 to reuse another letter
-    credit_at_press: 1.0        # a correction also moves the pen where it is (docs/learning.md)
+    credit_at_press: 0.0        # 1.0 moves the pen where it is too, but learns worse (docs/learning.md)
 
 teacher:                        # like bench/letters.py's first participant
   feedback_probability: 0.8
