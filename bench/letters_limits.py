@@ -30,7 +30,9 @@ participants, letters and seeds, and records the error after every episode:
 * the glyph shown twice as large (a full screen's height instead of ~500
   px): the same pixel thresholds are half the share of the glyph —
   continuous and paused (``bench/letters_floor.py``: with the participants'
-  own thresholds no corrector that stops at them gets past ~67 %).
+  own thresholds no corrector that stops at them gets past ~67 %); and
+  paused with e halved too (e's rule: one full press moves the pen by about
+  the miss it answers, and the misses judged are half as large).
 
 Nothing here is tuned: every variant is a fixed point chosen before the run.
 Writes ``bench/results/letters/limits/{results.json, table.md, limits.png}``.
@@ -105,6 +107,10 @@ VARIANTS = (
     Variant("paused path", paused=True),
     Variant("glyph shown 2x larger", display_scale=2.0),
     Variant("glyph shown 2x larger, paused path", display_scale=2.0, paused=True),
+    # e by its rule (one full press ≈ the miss it answers): misses judged half as fine, e ÷ 2
+    Variant(
+        "glyph shown 2x larger, paused path, e / 2", display_scale=2.0, paused=True, e_factor=0.5
+    ),
 )
 PEOPLE = 3  # of bench/letters.py's 5 participants (the sweep is 7 variants × 8 tasks each)
 
