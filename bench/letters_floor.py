@@ -1,6 +1,6 @@
 """How far can a person's eye take a letter? The error a perceptual threshold leaves.
 
-    uv run python bench/letters_floor.py      # ~30 s
+    uv run python bench/letters_floor.py      # ~10 s
 
 A person who stops pressing once the miss is below their threshold (the
 ``PathPerson`` model, docs/learning.md) leaves every miss smaller than it.
