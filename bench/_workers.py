@@ -2,19 +2,56 @@
 
 The parent writes the job list to a JSON file; each worker is the benchmark
 script itself, started with ``--worker I/N --jobs FILE``, runs every N-th job
-and prints one JSON line per finished run. Nothing is pickled; a run that
-finished is kept in ``partial`` as it comes, so an interrupted benchmark
-still shows what it did.
+and prints one JSON line per finished run. A script adds the three options with
+``add_worker_args`` and hands its per-job function to ``serve_shard``. Nothing
+is pickled; a run that finished is kept in ``partial`` as it comes, so an
+interrupted benchmark still shows what it did.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
 import sys
 import threading
+from collections.abc import Callable
 from pathlib import Path
+
+# what a script gives serve_shard: from the job file's spec, the function that runs one job
+RunnerFactory = Callable[[dict], Callable[[list], dict]]
+
+
+def add_worker_args(ap: argparse.ArgumentParser, default_workers: int | None = None) -> None:
+    """``--workers N`` for the user; ``--worker I/N --jobs FILE`` for the parent's workers."""
+    ap.add_argument(
+        "--workers",
+        type=int,
+        default=default_workers or os.cpu_count() or 1,
+        help="worker processes (default: %(default)s)",
+    )
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
+
+
+def serve_shard(args: argparse.Namespace, runner_for: RunnerFactory) -> bool:
+    """In a worker: run every N-th job of the file, one JSON line each, and say True.
+
+    ``runner_for(spec)`` is called once, so a script decodes its conditions once
+    per worker rather than once per job. Outside a worker this does nothing and
+    says False.
+    """
+    if not args.worker:
+        return False
+    shard, n_shards = (int(v) for v in args.worker.split("/"))
+    spec = json.loads(args.jobs.read_text())
+    run = runner_for(spec)
+    for i, job in enumerate(spec["jobs"]):
+        if i % n_shards == shard:
+            sys.stdout.write(json.dumps(run(job)) + "\n")
+            sys.stdout.flush()
+    return True
 
 
 def run_workers(

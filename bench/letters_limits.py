@@ -43,13 +43,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from _workers import run_workers  # bench/'s own (a script's folder is on sys.path)
+from _workers import (  # bench/'s own (a script's folder is on sys.path)
+    add_worker_args,
+    run_workers,
+    serve_shard,
+)
 from letters import (
     REFINE,
     REFINE_E,
@@ -176,16 +180,16 @@ def run_job(v: Variant, kind: str, what: str, i: int, who: Participant, episodes
     }
 
 
-def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
-    spec = json.loads(jobs_file.read_text())
+def job_runner(spec: dict) -> Callable[[list], dict]:
+    """A worker's run of one ``(variant, kind, what, person)`` job of the spec."""
     variants = {v["name"]: Variant(**v) for v in spec["variants"]}
     people = participants(spec["people"])
-    for k, (name, kind, what, i) in enumerate(spec["jobs"]):
-        if k % n_shards != shard:
-            continue
-        out = run_job(variants[name], kind, what, i, people[i], spec["episodes"])
-        sys.stdout.write(json.dumps(out) + "\n")
-        sys.stdout.flush()
+
+    def run(job: list) -> dict:
+        name, kind, what, i = job
+        return run_job(variants[name], kind, what, i, people[i], spec["episodes"])
+
+    return run
 
 
 def summarise(results: list[dict], variants: tuple[Variant, ...]) -> dict:
@@ -267,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("--quick", action="store_true")
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_worker_args(ap)
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument(
         "--only",
@@ -276,12 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         help="run only this variant (repeatable); the other variants' runs are kept from "
         "OUT/results.json",
     )
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.worker:
-        shard, n = (int(x) for x in args.worker.split("/"))
-        worker_main(args.jobs, shard, n)
+    if serve_shard(args, job_runner):
         return 0
     n_people = 2 if args.quick else PEOPLE
     letters = REFINE[:1] if args.quick else REFINE

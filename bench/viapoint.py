@@ -15,13 +15,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 import numpy as np
-from _workers import run_workers  # bench/'s own (a script's folder is on sys.path)
+from _workers import (  # bench/'s own (a script's folder is on sys.path)
+    add_worker_args,
+    run_workers,
+    serve_shard,
+)
 
 from coachd.learning.experiment import LearnerSettings, run_viapoint
 from coachd.learning.people import Population, ViaPointPerson, slow_person
@@ -242,8 +246,8 @@ def run_job(c: Condition, seed: int, n_rollouts: int) -> dict[str, object]:
 # -- workers: JSON lines over pipes -------------------------------------------
 
 
-def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
-    spec = json.loads(jobs_file.read_text())
+def job_runner(spec: dict) -> Callable[[list], dict]:
+    """A worker's run of one ``(condition key, seed)`` job of the spec."""
     conds = {}
     for c in spec["conditions"]:
         fields = {k: v for k, v in c.items() if k != "key"}
@@ -255,12 +259,7 @@ def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
                 "person_delay": tuple(pd) if pd is not None else None,
             }
         )
-    for i, (key, seed) in enumerate(spec["jobs"]):
-        if i % n_shards != shard:
-            continue
-        result = run_job(conds[key], seed, spec["n_rollouts"])
-        sys.stdout.write(json.dumps(result) + "\n")
-        sys.stdout.flush()
+    return lambda job: run_job(conds[job[0]], job[1], spec["n_rollouts"])
 
 
 def run_all(
@@ -629,14 +628,10 @@ def main(argv: list[str] | None = None) -> int:
         help="only the Cartesian and PI-BB rows (the complement of --joint-pi2-only; write "
         "them to their own --out)",
     )
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_worker_args(ap)
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.worker:
-        shard, n = (int(v) for v in args.worker.split("/"))
-        worker_main(args.jobs, shard, n)
+    if serve_shard(args, job_runner):
         return 0
     n_runs = args.runs or (2 if args.quick else 20)
     n_rollouts = args.rollouts or (40 if args.quick else 500)

@@ -25,13 +25,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
-from _workers import run_workers  # bench/'s own (a script's folder is on sys.path)
+from _workers import (  # bench/'s own (a script's folder is on sys.path)
+    add_worker_args,
+    run_workers,
+    serve_shard,
+)
 from viapoint import (
     SWEEP,
     Condition,
@@ -88,14 +92,10 @@ def run_job(c: Condition, rule: str, seed: int, n_rollouts: int) -> dict[str, ob
     }
 
 
-def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
-    spec = json.loads(jobs_file.read_text())
+def job_runner(spec: dict) -> Callable[[list], dict]:
+    """A worker's run of one ``(condition key, carry rule, seed)`` job of the spec."""
     conds = {c.key: c for c in conditions()}
-    for i, (key, rule, seed) in enumerate(spec["jobs"]):
-        if i % n_shards == shard:
-            result = run_job(conds[key], rule, seed, spec["n_rollouts"])
-            sys.stdout.write(json.dumps(result) + "\n")
-            sys.stdout.flush()
+    return lambda job: run_job(conds[job[0]], job[1], job[2], spec["n_rollouts"])
 
 
 def summarise(results: list[dict], n_rollouts: int) -> dict:
@@ -161,14 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--runs", type=int, default=40)
     ap.add_argument("--rollouts", type=int, default=150)
-    ap.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    add_worker_args(ap)
     ap.add_argument("--out", type=Path, default=OUT)
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.worker:
-        shard, n = (int(v) for v in args.worker.split("/"))
-        worker_main(args.jobs, shard, n)
+    if serve_shard(args, job_runner):
         return 0
     jobs = [
         (c.key, rule, seed)
