@@ -41,13 +41,22 @@ import argparse
 import json
 import os
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from letters import REFINE, REFINE_E, _letter_seed, coach_for, demos_for, participants
+from letters import (
+    REFINE,
+    REFINE_E,
+    Participant,
+    _letter_seed,
+    coach_for,
+    demos_for,
+    participants,
+)
 
-from coachd.learning.coach import AdviceOutcome, CartesianUpdate, Coach
+from coachd.learning.coach import AdviceOutcome, CartesianUpdate, Coach, CoachConfig
 from coachd.learning.experiment import LearnerSettings, viapoint_coach
 from coachd.learning.hybrid import RolloutMode, RolloutPlan
 from coachd.learning.paused import execute_paused
@@ -88,41 +97,45 @@ def reach_of(
     return out
 
 
-def letters_case(reach_to_pen: bool, at_press: float = 0.0) -> list[tuple[float, float]]:
-    rows: list[tuple[float, float]] = []
+def refinement_episodes(
+    config_of: Callable[[CoachConfig], CoachConfig] = lambda c: c,
+) -> Iterator[tuple[Participant, str, LetterTask, LinearPrimitive, Coach]]:
+    """Each participant's first refinement episode of each letter, as bench/letters.py starts it:
+    the letter's policy fitted to that person's demonstrations and a fresh COACH."""
     for i, who in enumerate(participants(PEOPLE)):
         for char in REFINE:
             task = LetterTask(char)
             policy = task.fit_policy(demos_for(task, who, 5, _letter_seed(char, i)))
-            config = coach_for(who, "person", REFINE_E)
-            if reach_to_pen:
-                config = replace(config, delay_min=0.0)
-            config = replace(config, credit_at_press=at_press)
+            config = config_of(coach_for(who, "person", REFINE_E))
             coach = Coach(
                 2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config
             )
-            person = PathPerson(who.person, seed=who.seed * 1000 + ord(char))
-            plan = RolloutPlan(0, RolloutMode.COACH, policy.weights)
-            result = execute_rollout(policy, task, plan, teacher=person, coach=coach)
-            rows += reach(policy, result)
+            yield who, char, task, policy, coach
+
+
+def letters_case(reach_to_pen: bool, at_press: float = 0.0) -> list[tuple[float, float]]:
+    def configured(config: CoachConfig) -> CoachConfig:
+        if reach_to_pen:
+            config = replace(config, delay_min=0.0)
+        return replace(config, credit_at_press=at_press)
+
+    rows: list[tuple[float, float]] = []
+    for who, char, task, policy, coach in refinement_episodes(configured):
+        person = PathPerson(who.person, seed=who.seed * 1000 + ord(char))
+        plan = RolloutPlan(0, RolloutMode.COACH, policy.weights)
+        result = execute_rollout(policy, task, plan, teacher=person, coach=coach)
+        rows += reach(policy, result)
     return rows
 
 
 def letters_paused_case() -> list[tuple[float, float]]:
     """The paused path: every press of the first episode, against the weights it started from."""
     rows: list[tuple[float, float]] = []
-    for i, who in enumerate(participants(PEOPLE)):
-        for char in REFINE:
-            task = LetterTask(char)
-            policy = task.fit_policy(demos_for(task, who, 5, _letter_seed(char, i)))
-            config = coach_for(who, "person", REFINE_E)
-            coach = Coach(
-                2, policy.n_basis, 2, policy.dt, CartesianUpdate(policy.weight_scale), config
-            )
-            person = PathPerson(who.person, seed=who.seed * 1000 + ord(char), see_each_press=True)
-            w = policy.weights
-            held = execute_paused(policy, task, w, teacher=person, coach=coach)
-            rows += reach_of(policy, w, held.updates, held.phases)
+    for who, char, task, policy, coach in refinement_episodes():
+        person = PathPerson(who.person, seed=who.seed * 1000 + ord(char), see_each_press=True)
+        w = policy.weights
+        held = execute_paused(policy, task, w, teacher=person, coach=coach)
+        rows += reach_of(policy, w, held.updates, held.phases)
     return rows
 
 
