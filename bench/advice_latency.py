@@ -45,9 +45,9 @@ import numpy as np
 from coachd.bus.messages import Advice, AdviceResult, Policy, PolicyAck, State
 from coachd.bus.session import open_bus
 from coachd.config.loader import resolve
-from coachd.daemon.setup import bus_config
 from coachd.launch.processes import coachd_command, free_port
 from coachd.learner.setup import learning_setup
+from coachd.wiring import bus_config
 
 OUT = Path(__file__).resolve().parent / "results" / "latency"
 PROFILE = ["sim-iiwa"]  # set from --profile
@@ -58,7 +58,7 @@ import sys, time, numpy as np
 from coachd.bus.messages import Advice
 from coachd.bus.session import open_bus
 from coachd.config.loader import resolve
-from coachd.daemon.setup import bus_config
+from coachd.wiring import bus_config
 from coachd.learner.setup import learning_setup
 endpoint, seconds, profile = sys.argv[1], float(sys.argv[2]), sys.argv[3]
 dims = learning_setup(profile).dims

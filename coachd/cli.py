@@ -265,7 +265,7 @@ def _security_init(args: argparse.Namespace) -> int:
 def _router(args: argparse.Namespace) -> int:
     from coachd.bus.router import run_router
     from coachd.config.cli import profile_from_args
-    from coachd.daemon.setup import bus_config
+    from coachd.wiring import bus_config
 
     _logging(30)
     profile = profile_from_args(args)

@@ -17,8 +17,9 @@ import pytest
 import yaml
 
 from coachd.config import ProfileError, load_profile, shipped_profiles
-from coachd.daemon.setup import build_core, bus_config, bus_dims, sim_setup
+from coachd.daemon.setup import build_core, bus_dims, sim_setup
 from coachd.learner.setup import learner_settings
+from coachd.wiring import bus_config
 
 SHIPPED = ("sim", "sim-iiwa", "sim-ur5", "iiwa-fri", "ur5-rtde", "can-arm", "sim-letters")
 

@@ -1,8 +1,9 @@
 """config/ is data: it imports no process and no driver, and no import cycle runs through it.
 
 Each process wires a profile into its own objects (``daemon/setup.py``,
-``learner/setup.py``); the schema states the loop's and the simulation's
-defaults itself, so they are checked here against the dataclasses they fill.
+``learner/setup.py``; what they all build alike, ``wiring.py``); the schema states
+the loop's and the simulation's defaults itself, so they are checked here against the
+dataclasses they fill.
 """
 
 from __future__ import annotations
@@ -14,12 +15,16 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
+from coachd.config.loader import resolve
 from coachd.config.schema import Loop, Mujoco
 from coachd.daemon.core import LoopConfig
 from coachd.drivers.mujoco_sim import MujocoParams
 
 PACKAGE = Path(__file__).resolve().parents[1] / "coachd"
-ABOVE_CONFIG = ("daemon", "learner", "drivers", "launch", "tools")  # processes and drivers
+# processes, drivers, and the wiring every process shares
+ABOVE_CONFIG = ("daemon", "learner", "drivers", "launch", "tools", "wiring")
 
 
 def module_name(file: Path) -> str:
@@ -58,7 +63,8 @@ def test_no_module_of_config_imports_a_process_or_a_driver():
         for line, name in reversed(imported(file))
         if above_config(name)
     }
-    assert not arrows, "config/ is data; wire it in daemon/setup.py or learner/setup.py:\n" + (
+    where = "daemon/setup.py, learner/setup.py or wiring.py"
+    assert not arrows, f"config/ is data; wire it in {where}:\n" + (
         "\n".join(f"{where} imports {name}" for where, name in arrows.items())
     )
 
@@ -141,3 +147,50 @@ def test_the_schema_states_the_simulations_defaults_of_mujoco_params():
     sim = defaults(MujocoParams)
     fields = {name: f.default for name, f in Mujoco.model_fields.items() if name != "type"}
     assert fields == sim
+
+
+def _modules_after(code: str) -> dict[str, list[str]]:
+    """Run ``code`` in a fresh interpreter; it prints a JSON object of module lists."""
+    out = subprocess.run(
+        [sys.executable, "-c", "import json, sys\n" + code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    return json.loads(out.stdout.splitlines()[-1])
+
+
+HEAVY = ("mujoco", "pinocchio", "ruckig")
+
+
+def test_the_recorders_and_a_clients_entry_modules_load_no_simulation_kinematics_or_ruckig():
+    """A client learns its bus settings and sizes without the daemon's set-up (wiring.py)."""
+    found = _modules_after(
+        "import coachd.viz.main, coachd.tools.advice.keyboard\n"
+        f"heavy = sorted(m for m in {HEAVY!r} if m in sys.modules)\n"
+        # what each does before it opens the bus: the profile's settings and message sizes
+        "from coachd.config.loader import load_profile\n"
+        "from coachd.wiring import bus_config, profile_dims\n"
+        "loaded = load_profile('sim')\n"
+        "bus_config(loaded.profile), profile_dims(loaded)\n"
+        "from coachd.learner.setup import learning_setup\n"
+        "learning_setup(loaded)  # the recorder's and the teacher's set-up\n"
+        "daemon = sorted(m for m in sys.modules if m == 'ruckig'\n"
+        "    or m.split('.')[:2] in (['coachd', 'daemon'], ['coachd', 'drivers']))\n"
+        "print(json.dumps({'heavy': heavy, 'daemon': daemon}))\n"
+    )
+    assert found == {"heavy": [], "daemon": []}
+
+
+def test_the_wiring_every_process_shares_builds_what_the_daemon_builds():
+    from coachd.daemon.setup import bus_dims, daemon_setup
+    from coachd.wiring import profile_arm, profile_dims
+
+    for name in ("sim", "sim-iiwa", "sim-ball-in-cup"):
+        daemon = daemon_setup(name)
+        arm = profile_arm(resolve(name))
+        assert profile_dims(name) == bus_dims(daemon)
+        assert arm.robot.name == daemon.robot.name and arm.space == daemon.space
+        assert np.array_equal(arm.primitive.weights, daemon.primitive.weights)
+        assert tuple(arm.home.tolist()) == daemon.initial_q

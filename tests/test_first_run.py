@@ -18,7 +18,7 @@ from coachd.launch.processes import ProcessGroup, coachd_command, free_port
 def _await_first_state(endpoint: str, timeout: float = 60.0) -> None:
     from coachd.bus.messages import State
     from coachd.bus.session import open_bus
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     loaded = load_profile("sim-iiwa")
     with open_bus(bus_config(loaded.profile, endpoint), "client", profile_dims(loaded)) as bus:

@@ -192,7 +192,7 @@ def _watch_states(endpoint: str, profile: str):
     from coachd.bus.messages import State
     from coachd.bus.session import open_bus
     from coachd.config import load_profile
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     loaded = load_profile(profile)
     bus = open_bus(bus_config(loaded.profile, endpoint), "client", profile_dims(loaded))
@@ -290,8 +290,8 @@ def test_sighup_reloads_the_learner_between_rollouts_and_never_touches_the_daemo
     from coachd.bus.messages import Progress
     from coachd.bus.session import open_bus
     from coachd.config import load_profile
-    from coachd.daemon.setup import bus_config, profile_dims
     from coachd.launch.processes import coachd_command, free_port
+    from coachd.wiring import bus_config, profile_dims
 
     lab = tmp_path / "lab.yaml"
     lab.write_text("extends: sim\n")

@@ -39,10 +39,11 @@ from coachd.daemon.core import DaemonCore, Phase
 from coachd.daemon.notify import SystemdNotifier, describe
 from coachd.daemon.realtime import queue_logging, restore_logging, take_inherited_realtime
 from coachd.daemon.record import RolloutRecord
-from coachd.daemon.setup import build_core, bus_config, bus_dims, sim_setup, with_loop
+from coachd.daemon.setup import build_core, bus_dims, sim_setup, with_loop
 from coachd.errors import BusError, ParameterError
 from coachd.learning.primitive import LinearPrimitive
 from coachd.safety.preview import preview_steps
+from coachd.wiring import bus_config
 
 MODES = ("serve", "auto", "repeat")
 REST_SPEED = 0.01  # rad/s: every joint slower than this counts as at rest

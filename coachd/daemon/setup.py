@@ -1,4 +1,8 @@
-"""The daemon's set-up: a profile made into plain settings, and a core assembled from them."""
+"""The daemon's set-up: a profile made into plain settings, and a core assembled from them.
+
+The bus settings, the arm and the message sizes, which every process builds alike, are in
+:mod:`coachd.wiring`.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +14,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from coachd.bus.schema import Dims
-from coachd.bus.security import BusSecurity
-from coachd.bus.session import BusConfig
 from coachd.config.loader import LoadedProfile, resolve
-from coachd.config.primitive import initial_primitive
-from coachd.config.robot import robot_model
 from coachd.config.schema import Mujoco, Profile
-from coachd.config.task import home_pose, task_parts
 from coachd.daemon.core import DaemonCore, LoopConfig
 from coachd.daemon.executor import Executor
 from coachd.daemon.motion_filter import MotionFilter
@@ -28,6 +27,7 @@ from coachd.learning.primitive import LinearPrimitive
 from coachd.robots.models import RobotModel
 from coachd.safety.gate import SafetyGate
 from coachd.safety.limits import SafetyLimits
+from coachd.wiring import message_dims, profile_arm
 
 
 @dataclass(frozen=True)
@@ -107,9 +107,7 @@ def build_core(
 
 def bus_dims(setup: SimSetup) -> Dims:
     """The sizes every bus decoder of this set-up checks shapes against."""
-    kin = setup.robot.kinematics()
-    p = setup.primitive
-    return Dims(kin.n_joints, kin.n_task, p.n_dims, p.n_basis, max_samples=4 * p.n_samples + 10_000)
+    return message_dims(setup.robot, setup.primitive)
 
 
 def with_loop(setup: SimSetup, **changes: object) -> SimSetup:
@@ -155,45 +153,18 @@ def driver_choice(profile: Profile) -> tuple[str, dict[str, Any], MujocoParams]:
 def sim_setup(loaded: LoadedProfile, *, pace: bool = True) -> SimSetup:
     """The daemon's set-up of a profile."""
     profile = loaded.profile
-    robot = robot_model(profile, loaded.path)
-    parts = task_parts(profile, robot)
-    home = home_pose(profile, robot, parts)
+    arm = profile_arm(loaded)
     driver, params, mujoco = driver_choice(profile)
     return SimSetup(
-        robot,
-        initial_primitive(profile, robot, home, parts, loaded.path),
-        profile.primitive.space,
+        arm.robot,
+        arm.primitive,
+        arm.space,
         motion_limits(profile),
         loop_config(profile, pace),
         mujoco=mujoco,
-        initial_q=tuple(home.tolist()),
+        initial_q=tuple(arm.home.tolist()),
         driver=driver,
         driver_params=params,
-    )
-
-
-def bus_config(profile: Profile, endpoint: str | None = None) -> BusConfig:
-    """The profile's bus settings; ``endpoint`` (``--bus``) overrides its endpoint.
-
-    Every process of the profile opens this bus (the daemon, or a router, hosts it).
-    """
-    b = profile.bus
-    return BusConfig(
-        robot=b.robot,
-        endpoint=endpoint or b.endpoint,
-        mode=b.mode,
-        connect=tuple(b.connect),
-        listen=b.listen,
-        listen_any=b.listen_any,
-        lease_ms=b.lease_ms,
-        security=BusSecurity(
-            credentials=b.security.credentials,
-            usrpwd=b.security.usrpwd,
-            tls=b.security.tls,
-            acl=b.security.acl,
-            robots=tuple(b.security.robots),
-            insecure=b.security.insecure,
-        ),
     )
 
 
@@ -203,8 +174,3 @@ def daemon_setup(
     """The daemon's set-up of a profile, optionally at another (validated) loop rate."""
     loaded = resolve(profile, (f"loop.rate={rate!r}",) if rate else ())
     return sim_setup(loaded, pace=pace)
-
-
-def profile_dims(profile: str | LoadedProfile) -> Dims:
-    """Bus message sizes of a profile (for clients that only need those)."""
-    return bus_dims(daemon_setup(profile))

@@ -29,12 +29,12 @@ from coachd.bus.messages import Event, Progress
 from coachd.bus.session import open_bus
 from coachd.config.cli import profile_argv
 from coachd.config.loader import load_profile
-from coachd.daemon.setup import bus_config
 from coachd.errors import CoachdError
 from coachd.launch.processes import ProcessGroup, coachd_command, free_port
 from coachd.launch.run_folder import checkpoint_rollouts, claim_run_folder, last_line
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup
+from coachd.wiring import bus_config
 
 SKILL_FILE = "learned.skill.json"  # what the run learned (coachd skill show/replay FILE)
 

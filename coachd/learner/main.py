@@ -19,11 +19,11 @@ from coachd.config.loader import LoadedProfile, resolve
 from coachd.config.reload import ProfileReloader
 from coachd.daemon.notify import SystemdNotifier
 from coachd.daemon.realtime import enable_realtime
-from coachd.daemon.setup import bus_config
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import learner_settings, learning_setup
 from coachd.learner.skill_saver import SkillSaver
 from coachd.learning.reaction import ReactionStore
+from coachd.wiring import bus_config
 
 log = logging.getLogger("coachd.learner")
 

@@ -24,7 +24,6 @@ from coachd.config.errors import Problem, ProfileError
 from coachd.config.loader import LoadedProfile, resolve
 from coachd.config.schema import AdviceOnly, Profile, ViaPoints
 from coachd.config.task import ArmTaskSpec, task_parts
-from coachd.daemon.setup import bus_dims, sim_setup
 from coachd.errors import ParameterError
 from coachd.learning.coach import CartesianUpdate, Coach, CoachConfig, JointSpaceUpdate
 from coachd.learning.experiment import LearnerSettings, viapoint_coach
@@ -44,6 +43,7 @@ from coachd.learning.teachers import (
     ViaPointTeacher,
 )
 from coachd.robots.models import RobotModel
+from coachd.wiring import message_dims, profile_arm
 
 FloatArray = np.ndarray
 
@@ -129,8 +129,8 @@ def learning_setup(
     """What the learner learns on ``profile`` (its learner and teacher sections)."""
     loaded = resolve(profile)
     prof = loaded.profile
-    daemon = sim_setup(loaded, pace=False)
-    dims = bus_dims(daemon)
+    daemon = profile_arm(loaded)  # what the daemon executes
+    dims = message_dims(daemon.robot, daemon.primitive)
     parts = task_parts(prof, daemon.robot)
     s = settings or learner_settings(prof)
     if parts is None:

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 
 from coachd.config.files import skill_file
-from coachd.daemon.setup import sim_setup
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import LearningSetup
 from coachd.learning.skill_file import (
@@ -29,6 +28,7 @@ from coachd.learning.skill_file import (
     provenance,
     save_skill,
 )
+from coachd.wiring import profile_arm
 
 
 class SkillSaver:
@@ -37,7 +37,7 @@ class SkillSaver:
         self.path = Path(path)
         self.method = method
         loaded = setup.source
-        daemon = sim_setup(loaded, pace=False)
+        daemon = profile_arm(loaded)  # what the daemon executes
         self.primitive = daemon.primitive
         self.space = daemon.space
         self.robot = daemon.robot.name

@@ -187,7 +187,8 @@ def replay_speed(given: float | None, driver: str) -> float:
 def replay_command(args: argparse.Namespace) -> int:
     from coachd.config.cli import profile_from_args
     from coachd.daemon.main import HAND_STARTED_PRIORITY, run_daemon
-    from coachd.daemon.setup import bus_config, sim_setup
+    from coachd.daemon.setup import sim_setup
+    from coachd.wiring import bus_config
 
     path, s = _load(args.name, args.skills)
     if not (args.profile or args.config):

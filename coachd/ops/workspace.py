@@ -132,7 +132,7 @@ def record_workspace(
     from coachd.bus.session import open_bus
     from coachd.config.loader import load_profile
     from coachd.config.robot import robot_model
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     if out.exists():
         raise WorkspaceError(f"{out} exists: choose a new file (it extends the profile)")

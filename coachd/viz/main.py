@@ -7,16 +7,15 @@ import logging
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from coachd.bus.messages import Advice, Event, Observation, Progress, Rollout, State
 from coachd.bus.session import BusConfig, open_bus
-from coachd.config.cli import profile_from_args
-from coachd.config.loader import LoadedProfile
-from coachd.config.robot import robot_model
-from coachd.daemon.setup import bus_config
 from coachd.launch.signals import interrupt_on_signals
-from coachd.learner.setup import learning_setup
+from coachd.wiring import bus_config
+
+if TYPE_CHECKING:
+    from coachd.config.loader import LoadedProfile
 
 log = logging.getLogger("coachd.record")
 
@@ -30,7 +29,10 @@ def run_recorder(
     bus: BusConfig | None = None,
     duration: float | None = None,
 ) -> dict[str, Any]:
-    from coachd.viz.recorder import (  # Rerun only in this process
+    # the profile's robot and task (pinocchio, MuJoCo), and Rerun, only when it records
+    from coachd.config.robot import robot_model
+    from coachd.learner.setup import learning_setup
+    from coachd.viz.recorder import (
         RerunLogger,
         close_recording,
         open_recording,
@@ -80,6 +82,8 @@ def run_recorder(
 
 
 def main(args: Any) -> int:
+    from coachd.config.cli import profile_from_args
+
     profile = profile_from_args(args)
     tel = profile.profile.telemetry
     save = Path(args.save) if args.save else (Path(tel.save) if tel.save else None)

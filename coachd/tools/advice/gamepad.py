@@ -317,7 +317,7 @@ def main(args: Any) -> int:
 
 def _main(args: Any) -> int:
     from coachd.config.cli import profile_from_args
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     profile = profile_from_args(args)
     mapping = GamepadMapping.from_yaml(Path(args.mapping)) if args.mapping else GamepadMapping()

@@ -388,7 +388,7 @@ def main(args: Any) -> int:
 
 def _main(args: Any) -> int:
     from coachd.config.cli import profile_from_args
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     if not (sys.stdin.isatty() and sys.stdout.isatty()):
         print("coachd advise keyboard: needs a terminal (stdin and stdout)", file=sys.stderr)

@@ -25,13 +25,13 @@ from coachd.bus.session import BusConfig, open_bus
 from coachd.config.cli import profile_from_args
 from coachd.config.loader import LoadedProfile
 from coachd.config.reload import ProfileReloader
-from coachd.daemon.setup import bus_config
 from coachd.launch.signals import interrupt_on_signals
 from coachd.learner.setup import learning_setup, teacher_config
 from coachd.learning.tasks.ball_in_cup import BallInCupTask
 from coachd.learning.teachers import SimulatedTeacher, TeacherConfig
 from coachd.tools.advice.client import AdviceClient, RateLimit
 from coachd.tools.advice.spectator import BusSpectator
+from coachd.wiring import bus_config
 
 log = logging.getLogger("coachd.teacher")
 

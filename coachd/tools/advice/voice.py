@@ -380,7 +380,7 @@ def _main(args: Any) -> int:
     import json
 
     from coachd.config.cli import profile_from_args
-    from coachd.daemon.setup import bus_config, profile_dims
+    from coachd.wiring import bus_config, profile_dims
 
     profile = profile_from_args(args)
     result = run_voice(

@@ -218,8 +218,9 @@ def main(args: argparse.Namespace) -> int:
     from coachd.bus.session import open_bus
     from coachd.config.cli import profile_from_args
     from coachd.config.errors import Problem, ProfileError
-    from coachd.daemon.setup import bus_config, bus_dims, sim_setup
+    from coachd.daemon.setup import bus_dims, sim_setup
     from coachd.launch.signals import interrupt_on_signals
+    from coachd.wiring import bus_config
 
     loaded = profile_from_args(args)
     setup = sim_setup(loaded, pace=False)
