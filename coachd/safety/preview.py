@@ -37,17 +37,11 @@ def preview_steps(
     """:func:`preview_joint_path` as a generator: yields after every ``chunk`` FK evaluations."""
     if not np.isfinite(q).all():
         raise rejection(t, limits, not_finite=True)  # type: ignore[misc]
-    window = speed = None
-    outside = (q < limits.q_min) | (q > limits.q_max)
-    if outside.any():
-        i, j = np.argwhere(outside)[0]
-        window = (int(i), int(j), float(q[i, j]))
+    window = first_joint_over((q < limits.q_min) | (q > limits.q_max), q)
+    speed = None
     if q.shape[0] > 1:
         speeds = np.abs(np.diff(q, axis=0)) / np.diff(t)[:, None]
-        fast = speeds > limits.v_max
-        if fast.any():
-            i, j = np.argwhere(fast)[0]
-            speed = (int(i), int(j), float(speeds[i, j]))
+        speed = first_joint_over(speeds > limits.v_max, speeds)
     tool = np.empty((q.shape[0], 3))
     yield
     for i in range(q.shape[0]):  # pinocchio has no batch FK; compare all at once after
@@ -86,36 +80,28 @@ def rejection(
     events: list[SafetyEvent] = []
     if window is not None:
         i, j, value = window
-        events.append(
-            SafetyEvent(
-                float(t[i]),
-                SafetyRule.JOINT_WINDOW,
-                SafetyAction.FAULT,
-                f"joint {j} reaches {value:.3f} rad at t = {t[i]:.3f} s",
-            )
-        )
+        events.append(fault(t[i], SafetyRule.JOINT_WINDOW, f"joint {j} reaches {value:.3f} rad"))
     if speed is not None:
         i, j, value = speed
-        events.append(
-            SafetyEvent(
-                float(t[i]),
-                SafetyRule.VELOCITY,
-                SafetyAction.FAULT,
-                f"joint {j} needs {value:.3f} rad/s at t = "
-                f"{t[i]:.3f} s (limit {limits.v_max[j]:.3f})",
-            )
-        )
+        needs = f"joint {j} needs {value:.3f} rad/s"
+        events.append(fault(t[i], SafetyRule.VELOCITY, needs, f" (limit {limits.v_max[j]:.3f})"))
     if tool is not None:
         i, x = tool
-        events.append(
-            SafetyEvent(
-                float(t[i]),
-                SafetyRule.WORKSPACE,
-                SafetyAction.FAULT,
-                f"tool at {np.round(np.asarray(x, dtype=float), 3).tolist()} at t = {t[i]:.3f} s "
-                "is outside the workspace box",
-            )
-        )
+        where = f"tool at {np.round(np.asarray(x, dtype=float), 3).tolist()}"
+        events.append(fault(t[i], SafetyRule.WORKSPACE, where, " is outside the workspace box"))
     if not events:
         return None
     return PreviewRejected("; ".join(e.detail for e in events), events)
+
+
+def first_joint_over(over: NDArray[np.bool_], values: FloatArray) -> tuple[int, int, float] | None:
+    """(sample, joint, value) of the first sample's first joint where ``over`` holds."""
+    if not over.any():
+        return None
+    i, j = np.argwhere(over)[0]
+    return int(i), int(j), float(values[i, j])
+
+
+def fault(at: float, rule: SafetyRule, what: str, after: str = "") -> SafetyEvent:
+    """One refusal: "<what> at t = <at> s<after>", a fault of ``rule`` at ``at``."""
+    return SafetyEvent(float(at), rule, SafetyAction.FAULT, f"{what} at t = {at:.3f} s{after}")
