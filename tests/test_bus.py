@@ -56,6 +56,7 @@ def samples() -> list[m.Message]:
             events=("velocity/clamped at 0.1: joint 0",),
         ),
         m.Event(kind="fault", phase="fault", detail="e-stop"),
+        m.Plan(version=12, rollout=5, mode="ps"),
         m.Progress(
             rollout=5,
             updates=1,

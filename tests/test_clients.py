@@ -6,6 +6,7 @@ import os
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -13,9 +14,20 @@ import pexpect
 import pytest
 from evdev import InputEvent, ecodes
 
-from coachd.bus.messages import Advice, AdviceResult, Command, Event, Policy, Progress, State
+from coachd.bus.messages import (
+    Advice,
+    AdviceResult,
+    Command,
+    Event,
+    Plan,
+    Policy,
+    PolicyAck,
+    Progress,
+    State,
+)
 from coachd.bus.schema import Dims
 from coachd.bus.session import BusConfig, open_bus, wait_for
+from coachd.config.loader import load_profile
 from coachd.errors import EX_UNAVAILABLE
 from coachd.launch.processes import ProcessGroup, coachd_command, free_port
 from coachd.tools.advice.client import AdviceClient, RateLimit
@@ -31,6 +43,7 @@ from coachd.tools.advice.voice import (
     recognise_stream,
     unused_words,
 )
+from coachd.wiring import bus_config, profile_dims
 
 DIMS = Dims(2, 2, 2, 10)
 VOICE = Path(__file__).parent / "data" / "voice"
@@ -229,10 +242,6 @@ def test_keyboard_screen_with_a_real_daemon_and_learner_says_refused_and_applied
         argv = [sys.executable, "-m", "coachd.cli", "advise", "keyboard", *profile]
         term = terminal(argv)
         term.wait_for("daemon up", "learner up", "DISARMED", "press r to arm", timeout=90)
-        # the learner is up before it has planned: on sim-ball-in-cup it first simulates the
-        # starting policy (~1 s, more under load), and a press before then gets no answer
-        log = tmp_path / "logs" / "learner.log"
-        assert wait_for(lambda: log.is_file() and b"planned" in log.read_bytes(), 90)
         term.child.send(" ")  # start before arming: the daemon ignores it, and says so
         term.wait_for("start ignored in state disarmed")
         term.child.send("\x1b[D")  # no roll-out runs: the learner drops it, and says so
@@ -253,6 +262,88 @@ def test_keyboard_screen_with_a_real_daemon_and_learner_says_refused_and_applied
         # rim) as it is: a ratio to the initial cost means nothing for a negative cost
         screen = term.wait_for("Cost      -0.", timeout=60)
         assert "× initial" not in screen
+        term.child.send("q")
+        term.child.expect(pexpect.EOF, timeout=10)
+    finally:
+        group.stop_all()
+
+
+def test_the_view_names_the_rollout_the_learner_told_it_until_the_next_policy() -> None:
+    with open_bus(BusConfig(endpoint=f"tcp/127.0.0.1:{free_port()}"), "client", DIMS) as bus:
+        view = KeyboardClient(AdviceClient(bus, "keyboard"))
+        w = np.zeros((2, 10))
+        view.observe(_state("executing", 6))
+        assert view.rollout() is None  # started mid-roll-out: its policies went out before
+        view.observe(Plan(version=5, rollout=3, mode="ps"))  # the learner's answer to it
+        assert view.rollout() == (3, "ps")
+        view.observe(Policy(version=8, rollout=4, mode="coach", correction=False, weights=w))
+        assert view.rollout() == (3, "ps")  # the daemon runs 6 still
+        view.observe(_state("executing", 8))
+        assert view.rollout() == (4, "coach")
+        view.observe(_state("executing", 9))  # a correction of roll-out 4 (its policy missed)
+        assert view.rollout() == (4, "coach")
+        view.observe(_state("executing", 4))  # before the plan it was told
+        assert view.rollout() is None
+
+
+@pytest.mark.timeout(120)
+def test_a_press_as_soon_as_the_learner_is_up_is_answered(tmp_path: Path) -> None:
+    """The learner shows itself only once it listens and has planned: on sim-ball-in-cup it
+    first simulates the starting policy (about 1 s), and a press in that time went to no one."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    profile = ("--profile", "sim-ball-in-cup", "--bus", endpoint)
+    group = ProcessGroup(tmp_path / "logs")
+    loaded = load_profile("sim-ball-in-cup")
+    cfg, dims = bus_config(loaded.profile, endpoint), profile_dims(loaded)  # robot "iiwa"
+    # the test hosts the bus (as a daemon that never shows itself) and presses as a client
+    with open_bus(cfg, "daemon", dims, announce=False), open_bus(cfg, "client", dims) as bus:
+        client = AdviceClient(bus, "keyboard")
+        answers = bus.mailbox(AdviceResult)
+        try:
+            group.start("learner", coachd_command("learner", *profile))
+            assert wait_for(lambda: client.learner_alive, 90), "the learner never came up"
+            assert client.advise([-1, 0, 0], time.time())  # at once, as a person might
+            answer = answers.get(10.0)
+        finally:
+            group.stop_all()
+    assert isinstance(answer, AdviceResult), "a press once the learner was up got no answer"
+    assert (answer.outcome, answer.detail) == ("refused", "no roll-out running")
+
+
+@pytest.mark.timeout(180)
+def test_a_keyboard_started_after_the_rollouts_policy_went_out_names_the_rollout(
+    terminal, tmp_path: Path
+) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    # a roll-out long enough to start a keyboard during it (the profile's is 0.5 s)
+    profile = ("--profile", "sim", "--bus", endpoint, "--set", "primitive.duration=30")
+    group = ProcessGroup(tmp_path / "logs")
+    try:
+        group.start("daemon", coachd_command("daemon", *profile))
+        group.start("learner", coachd_command("learner", *profile, "--method", "coach"))
+        dims = profile_dims(load_profile("sim", ["primitive.duration=30"]))
+        with open_bus(BusConfig(endpoint=endpoint), "client", dims) as bus:
+            client = AdviceClient(bus, "test")
+            box = bus.mailbox(State, PolicyAck)
+
+            def seen(until: Callable[[object], bool], timeout: float = 90) -> bool:
+                end = time.monotonic() + timeout
+                while time.monotonic() < end:
+                    msg = box.get(0.1)
+                    if msg is not None and until(msg):
+                        return True
+                return False
+
+            assert seen(lambda m: isinstance(m, PolicyAck) and m.accepted), "no policy taken"
+            client.command("arm")
+            assert seen(lambda m: isinstance(m, State) and m.phase == "armed")
+            client.command("start")
+            # roll-out 0 runs: its policy was published before the keyboard started
+            assert seen(lambda m: isinstance(m, State) and m.phase == "executing")
+        argv = [sys.executable, "-m", "coachd.cli", "advise", "keyboard", *profile]
+        term = terminal(argv)
+        screen = term.wait_for("learner up", "EXECUTING", "roll-out 0 · COACH", timeout=25)
+        assert "roll-out –" not in screen
         term.child.send("q")
         term.child.expect(pexpect.EOF, timeout=10)
     finally:

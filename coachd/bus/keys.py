@@ -64,6 +64,10 @@ class Keys:
         return self._k("learner/advice_result")
 
     @property
+    def plan(self) -> str:
+        return self._k("learner/plan")
+
+    @property
     def everything(self) -> str:
         return self._k("**")
 

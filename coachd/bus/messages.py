@@ -305,6 +305,24 @@ class AdviceResult(Message):
     detail: str = ""
 
 
+@dataclass(frozen=True)
+class Plan(Message):
+    KIND: ClassVar[str] = "plan"
+    DOC: ClassVar[str] = (
+        "learner → clients, reliable. The roll-out the learner has planned, sent when a "
+        "client appears: one started after that roll-out's policy was published names it. "
+        "Its policy versions run from ``version`` up to the next plan's."
+    )
+    FIELDS: ClassVar[tuple[Field, ...]] = (
+        Field("version", "int", "the roll-out's first policy version", 1, _BIG),
+        Field("rollout", "int", "the learner's roll-out index", 0, _BIG),
+        Field("mode", "str", "exploration of that roll-out", choices=MODES),
+    )
+    version: int
+    rollout: int
+    mode: str
+
+
 ALL: tuple[type[Message], ...] = (
     State,
     Advice,
@@ -316,6 +334,7 @@ ALL: tuple[type[Message], ...] = (
     Progress,
     AdviceResult,
     Observation,
+    Plan,
 )
 
 

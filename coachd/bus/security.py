@@ -35,7 +35,7 @@ from coachd.errors import NotRetriedError
 PUTS = {
     # observation: a simulated scene's motion capture
     "daemon": ("state", "event", "policy/ack", "rollout", "observation"),
-    "learner": ("policy", "learner/progress", "learner/advice_result", "event"),
+    "learner": ("policy", "learner/progress", "learner/advice_result", "learner/plan", "event"),
     "client": ("command", "stop", "advice", "event"),
     # a motion-capture bridge: its frames are the cost of a roll-out, so no operator may forge them
     "tracker": ("observation",),

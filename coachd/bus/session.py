@@ -43,6 +43,7 @@ from coachd.bus.messages import (
     Command,
     Event,
     Observation,
+    Plan,
     Policy,
     PolicyAck,
     Progress,
@@ -65,7 +66,7 @@ M = TypeVar("M", bound=Message)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:17447"
 
 # what must not be lost blocks the sender rather than being dropped (docs/protocol.md)
-RELIABLE_KINDS = {Policy, PolicyAck, Rollout, Command, Event, Progress, Advice, AdviceResult}
+RELIABLE_KINDS = {Policy, PolicyAck, Rollout, Command, Event, Progress, Advice, AdviceResult, Plan}
 
 
 # Zenoh drops a message larger than this on receipt, before anything reaches Python (its
@@ -164,6 +165,7 @@ def key_for(k: Keys, cls: type[Message]) -> str:
         Progress: k.progress,
         AdviceResult: k.advice_result,
         Observation: k.observation,
+        Plan: k.plan,
     }[cls]
 
 

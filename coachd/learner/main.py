@@ -81,11 +81,15 @@ def run_learner(
     # SIGHUP: the COACH constants change between roll-outs; the rest needs a restart
     reloader = ProfileReloader(setup.source, ("learner.coach",), "learner").install()
     try:
-        with open_bus(bus or bus_config(setup.source.profile), "learner", setup.dims) as session:
+        config = bus or bus_config(setup.source.profile)
+        with open_bus(config, "learner", setup.dims, announce=False) as session:
             service = LearnerService(
                 setup, session, method=method, seed=seed, checkpoint=checkpoint
             )
             service.start()
+            # only now, subscribed and with a roll-out planned: a client that sees the learner
+            # up may press, and its press is answered (before, it went to no one)
+            session.announce()
             notifier = SystemdNotifier()  # Type=notify + WatchdogSec= in the unit
             notifier.ready(f"roll-out {service.rollouts}, version {service.version}")
             # after the session opened: only this thread runs SCHED_FIFO, not Zenoh's

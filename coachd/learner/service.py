@@ -36,6 +36,7 @@ from coachd.bus.messages import (
     Command,
     Event,
     Observation,
+    Plan,
     Policy,
     PolicyAck,
     Progress,
@@ -166,6 +167,9 @@ class LearnerService:
         self._journal_file: CorrectionJournal | None = None
         self._daemons = bus.presence("daemon")
         self._daemons_seen: set[str] = set()  # liveliness token keys: one per daemon process
+        # a client that starts after a roll-out's policy went out is told which roll-out runs
+        self._clients = bus.presence("client")
+        self._clients_seen: set[str] = set()
         self._advice_rate = RateLimit(ADVICE_RATE, ADVICE_BURST)
         # who may put advice, as the hub's access control proved it: the robot's client
         # identity (a message's own sender field is only what the sender claims)
@@ -187,7 +191,7 @@ class LearnerService:
         self.stalled_rollouts = 0
         self._next_drop_report = 0.0
         self._reported_drops = 0
-        for cls in (Policy, Progress, AdviceResult, Event):
+        for cls in (Policy, Progress, AdviceResult, Event, Plan):
             bus.publisher(cls)
 
     # -- life -----------------------------------------------------------------------
@@ -257,6 +261,7 @@ class LearnerService:
             self._finish()
         plan = self.plan
         self._report_drops(now)
+        self._greet_clients(plan)
         changed = self._daemons.poll()
         members = self._daemons.members
         restarted = changed and bool(self._daemons_seen) and bool(members - self._daemons_seen)
@@ -300,6 +305,17 @@ class LearnerService:
                 plan.started_at = now
             else:
                 self._publish_plan(again=True)
+
+    def _greet_clients(self, plan: _Plan | None) -> None:
+        """A client that appeared learns the planned roll-out (it missed its policy)."""
+        if not self._clients.poll():
+            return
+        members = self._clients.members
+        new, self._clients_seen = members - self._clients_seen, set(members)
+        if new and plan is not None:
+            self.bus.send(
+                Plan(version=min(plan.versions), rollout=plan.index, mode=plan.mode.value)
+            )
 
     def _stalled(self, plan: _Plan, why: str) -> None:
         """A started roll-out that will not come back: plan it again (the record is lost)."""

@@ -27,12 +27,11 @@ from typing import Any
 import numpy as np
 from evdev import ecodes
 
-from coachd.bus.messages import AdviceResult, Event, Policy, Progress, State
 from coachd.bus.session import BusConfig, open_bus
 from coachd.errors import ParameterError, UnavailableError
 from coachd.launch.signals import interrupt_on_signals
 from coachd.tools.advice.client import AdviceClient
-from coachd.tools.advice.keyboard import Controls, KeyboardClient, draw, keyboard_styles
+from coachd.tools.advice.keyboard import VIEWED, Controls, KeyboardClient, draw, keyboard_styles
 from coachd.validation import check_range, from_mapping
 
 Action = tuple[str, Any]  # ("advice", h) or ("command", name)
@@ -238,10 +237,11 @@ def run_gamepad(
     for code, info in dict(dev.capabilities(absinfo=True).get(ecodes.EV_ABS, [])).items():
         ranges[code] = (info.min, info.max)
     mapper = GamepadMapper(mapping, dims.n_task, ranges)
-    with open_bus(bus, "client", dims) as session:
+    with open_bus(bus, "client", dims, announce=False) as session:
         client = AdviceClient(session, "gamepad")
         view = KeyboardClient(client, controls(mapping, dims.n_task))
-        box = session.mailbox(State, Progress, Event, Policy, AdviceResult)
+        box = session.mailbox(*VIEWED)
+        session.announce()  # subscribed first: the learner's answer to it (its plan) arrives
 
         def step(timeout: float) -> None:
             """The pad's events and the bus's messages of up to ``timeout`` s."""

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from coachd.bus.messages import AdviceResult, Event, Policy, Progress, State
+from coachd.bus.messages import AdviceResult, Event, Plan, Policy, Progress, State
 from coachd.bus.schema import Dims
 from coachd.bus.session import BusConfig, open_bus
 from coachd.launch.signals import interrupt_on_signals
@@ -146,6 +146,9 @@ class KeyboardClient:
         self.guidance = False
         self.quit = False
         self.plans: dict[int, tuple[int, str]] = {}  # policy version → (roll-out, mode)
+        # the learner's planned roll-out as it told this client on its start (first version,
+        # roll-out, mode): a client started mid-roll-out missed that roll-out's policies
+        self.planned: tuple[int, int, str] | None = None
         self.costs: dict[int, float] = {}  # learner's roll-out count → policy cost / initial
         # a cost that can be 0 or negative (ball-in-a-cup's −reward) is shown as it is, on a
         # linear scale: a ratio to the initial cost means nothing there
@@ -182,6 +185,8 @@ class KeyboardClient:
             self.plans[msg.version] = (msg.rollout, msg.mode)
             while len(self.plans) > 256:
                 del self.plans[min(self.plans)]
+        elif isinstance(msg, Plan):
+            self.planned = (msg.version, msg.rollout, msg.mode)
         elif isinstance(msg, Progress):
             self.guidance = msg.guidance
             self.log.guidance = msg.guidance
@@ -202,9 +207,14 @@ class KeyboardClient:
     def rollout(self) -> tuple[int, str] | None:
         """The learner's roll-out the daemon runs now (index, mode), when known."""
         st = self.client.state
-        if st is not None and st.version in self.plans:
-            return self.plans[st.version]
-        return None
+        if st is None:
+            return None
+        # a roll-out's versions are consecutive: the version in force belongs to the roll-out
+        # of the newest version known at or below it (a policy seen, or the plan it was told)
+        known = {v: plan for v, plan in self.plans.items() if v <= st.version}
+        if self.planned is not None and self.planned[0] <= st.version:
+            known.setdefault(self.planned[0], self.planned[1:])
+        return known[max(known)] if known else None
 
     def axes(self) -> str:
         """The task's axes, each with its controls and directions in words."""
@@ -336,12 +346,15 @@ def draw(scr: Any, view: KeyboardClient, bus: str, styles: dict[str, int]) -> No
     scr.refresh()
 
 
-def _loop(scr: Any, session: Any, view: KeyboardClient, bus: str) -> None:
+# what the full-screen view shows (and a press's answers), subscribed before announcing
+VIEWED = (State, Progress, Event, Policy, Plan, AdviceResult)
+
+
+def _loop(scr: Any, box: Any, view: KeyboardClient, bus: str) -> None:
     curses.curs_set(0)
     scr.keypad(True)
     scr.timeout(50)
     styles = keyboard_styles()
-    box = session.mailbox(State, Progress, Event, Policy, AdviceResult)
     decoder = KeyDecoder()
     next_draw = 0.0
     while not view.quit:
@@ -367,11 +380,13 @@ def run_keyboard(bus: BusConfig, dims: Dims) -> dict[str, Any]:
     """The full-screen view until q, Ctrl-C or SIGTERM; the terminal is restored on exit."""
     locale.setlocale(locale.LC_ALL, "")
     os.environ.setdefault("ESCDELAY", "25")  # an Esc-prefixed arrow key is not a lone Esc
-    with open_bus(bus, "client", dims) as session:
+    with open_bus(bus, "client", dims, announce=False) as session:
         client = AdviceClient(session, "keyboard")
         view = KeyboardClient(client)
+        box = session.mailbox(*VIEWED)
+        session.announce()  # only now: the learner answers a client's appearance with its plan
         with contextlib.suppress(KeyboardInterrupt):  # Ctrl-C / SIGTERM: curses restores it
-            curses.wrapper(_loop, session, view, bus.resolved_endpoint)
+            curses.wrapper(_loop, box, view, bus.resolved_endpoint)
         recent: deque[Press] = view.log.presses
         return {
             "sent": client.sent,
