@@ -568,6 +568,7 @@ def run_daemon_over_fri(popen, faults=(), active=1.6, period_ms=5):
     from dataclasses import replace
 
     from coachd.daemon.core import Phase
+    from coachd.daemon.main import HAND_STARTED_PRIORITY
     from coachd.daemon.setup import daemon_setup, with_loop
     from tests.daemon_helpers import core_with_records
 
@@ -575,7 +576,16 @@ def run_daemon_over_fri(popen, faults=(), active=1.6, period_ms=5):
     # a loaded 2-core machine wakes an unprivileged loop late, several periods in a row
     # (the robot-clocked lateness counts from the datagram's arrival): these tests are
     # about the protocol and the faults, not the loop's timing (bench/fri_latency.py)
-    setup = with_loop(daemon_setup("iiwa-fri", rate=1000 / period_ms), max_consecutive_misses=100)
+    # The loop runs at the daemon's own priority (SCHED_FIFO, where permitted: CI runs as
+    # root; core.close restores it). At normal priority on a busy machine it answered two
+    # messages in one robot tick, and the emulated arm, a lag behind the newest command,
+    # caught up the step it had missed at up to 1.6x the joint speed over that tick, which
+    # the gate rightly refuses (velocity fault).
+    setup = with_loop(
+        daemon_setup("iiwa-fri", rate=1000 / period_ms),
+        max_consecutive_misses=100,
+        realtime_priority=HAND_STARTED_PRIORITY,
+    )
     setup = replace(setup, driver_params=EMULATED_ROBOT | {"port": port})
     core, records = core_with_records(setup)
     # the robot opens FRI in MONITORING_WAIT and expects a reply to its first message:
@@ -927,8 +937,9 @@ def test_the_emulator_reflects_our_counter_and_reports_the_commanded_position(po
     assert seen[0].session_state is SessionState.MONITORING_WAIT and seen[0].sequence == 0
     # each message reflects our latest reply (on a loaded machine one may still be on its way)
     reflected = [m.reflected for m in seen]
+    # (the first message, and those sent before our reply to it arrived, reflect 0)
     assert reflected[0] == 0 and reflected == sorted(reflected)
-    assert set(reflected[1:]) <= {1000 + k for k in range(40)} and reflected[-1] >= 1030
+    assert set(reflected) <= {0} | {1000 + k for k in range(40)} and reflected[-1] >= 1030
     assert all(m.commanded_q is not None and m.commanded_q.size == 7 for m in seen)
     assert rep["wrong_reflection"] == 0
 
