@@ -128,18 +128,22 @@ def run_daemon_over_rtde(faults=()):
     from dataclasses import replace
 
     from coachd.daemon.core import Phase
+    from coachd.daemon.main import HAND_STARTED_PRIORITY
     from coachd.daemon.setup import daemon_setup, with_loop
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
     emu = spawn(host, 20, tuple(faults))
+    core = None
     try:
         # these tests are about the driver's faults; a shared VM's scheduling hiccups
         # must not latch DEADLINE or a data timeout first (those have their own tests)
         about_data = any(f.startswith(("drop", "freeze")) for f in faults)
         params = {"host": host} if about_data else {"host": host, "stale_timeout": 0.5}
         setup = replace(daemon_setup(UR5_REACH), driver_params=params)
-        setup = with_loop(setup, max_consecutive_misses=50)
+        # the loop at the daemon's own priority (SCHED_FIFO where permitted, as in CI): its
+        # records feed the RTDE watchdog through the client, every 0.1 s at the least
+        setup = with_loop(setup, max_consecutive_misses=50, realtime_priority=HAND_STARTED_PRIORITY)
         core, records = core_with_records(setup)
         core.start()
         core.arm()
@@ -155,8 +159,9 @@ def run_daemon_over_rtde(faults=()):
         if phase is Phase.ARMED:
             core.disarm()
             core.run(3)
-        core.close()
     finally:
+        if core is not None:  # whatever failed: normal scheduling again (close restores it)
+            core.close()
         emu.kill()
         emu.wait()
     return phase, core, records
@@ -295,16 +300,20 @@ def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
     from dataclasses import replace
 
     from coachd.daemon.core import Phase
-    from coachd.daemon.setup import daemon_setup
+    from coachd.daemon.main import HAND_STARTED_PRIORITY
+    from coachd.daemon.setup import daemon_setup, with_loop
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
     emu = spawn(host, 20, ("stopped@1.5",))
+    core = None
     try:
         time.sleep(1.0)
-        core, records = core_with_records(
-            replace(daemon_setup(UR5_REACH), driver_params={"host": host})
-        )
+        # as run_daemon_over_rtde: about the re-arm, not the loop's or the link's timing (it
+        # latched 5 consecutive missed deadlines with two CPU hogs)
+        setup = replace(daemon_setup(UR5_REACH), driver_params={"host": host, "stale_timeout": 0.5})
+        setup = with_loop(setup, max_consecutive_misses=50, realtime_priority=HAND_STARTED_PRIORITY)
+        core, records = core_with_records(setup)
         core.start()
         core.arm()
         core.run(5)
@@ -328,7 +337,8 @@ def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
         assert records[-1]["completed"]
         core.disarm()
         core.run(3)
-        core.close()
     finally:
+        if core is not None:  # whatever failed: normal scheduling again (close restores it)
+            core.close()
         emu.kill()
         emu.wait()
