@@ -19,11 +19,11 @@ from coachd.config.loader import LoadedProfile, resolve
 from coachd.config.reload import ProfileReloader
 from coachd.daemon.notify import SystemdNotifier
 from coachd.daemon.realtime import enable_realtime
-from coachd.daemon.setup import bus_config
 from coachd.learner.service import LearnerService
 from coachd.learner.setup import learner_settings, learning_setup
 from coachd.learner.skill_saver import SkillSaver
 from coachd.learning.reaction import ReactionStore
+from coachd.wiring import bus_config
 
 log = logging.getLogger("coachd.learner")
 
@@ -81,11 +81,15 @@ def run_learner(
     # SIGHUP: the COACH constants change between roll-outs; the rest needs a restart
     reloader = ProfileReloader(setup.source, ("learner.coach",), "learner").install()
     try:
-        with open_bus(bus or bus_config(setup.source.profile), "learner", setup.dims) as session:
+        config = bus or bus_config(setup.source.profile)
+        with open_bus(config, "learner", setup.dims, announce=False) as session:
             service = LearnerService(
                 setup, session, method=method, seed=seed, checkpoint=checkpoint
             )
             service.start()
+            # only now, subscribed and with a roll-out planned: a client that sees the learner
+            # up may press, and its press is answered (before, it went to no one)
+            session.announce()
             notifier = SystemdNotifier()  # Type=notify + WatchdogSec= in the unit
             notifier.ready(f"roll-out {service.rollouts}, version {service.version}")
             # after the session opened: only this thread runs SCHED_FIFO, not Zenoh's
