@@ -26,6 +26,14 @@ import sys
 import time
 from pathlib import Path
 
+from coachd.daemon.kernel_trace import (
+    KernelTrace,
+    attribute,
+    excerpts,
+    kernel_thread_pids,
+    parse_trace,
+    verdict_class,
+)
 from coachd.launch.processes import standalone_daemon
 
 OUT = Path(__file__).resolve().parent / "results" / "loop"
@@ -55,8 +63,51 @@ def steal_ms() -> float:
     return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
 
 
+def attribute_misses(result: dict, text: str, note: str) -> None:
+    """Each missed deadline of ``result`` told by the kernel trace ``text``: what ran on
+    the loop's CPU from the pacing sleep's due end to the cycle's start (in place:
+    ``timing.misses[i].kernel_trace`` with a trace excerpt, ``timing.miss_trace`` counts by
+    class, ``timing.miss_trace_detail`` by verdict)."""
+    timing = result["timing"]
+    misses = timing.get("misses", [])
+    events = parse_trace(text)
+    loop_tid = int(result["loop_tid"])
+    ours = {int(k): v for k, v in result.get("threads", {}).items() if int(k) != loop_tid}
+    kthreads = kernel_thread_pids()
+    spin_ns = round(float(result.get("spin_s", 200e-6)) * 1e9)
+    windows = []
+    classes: dict[str, int] = {}
+    detail: dict[str, int] = {}
+    for m in misses:
+        start = int(m["start_ns"])
+        deadline = start - round(float(m["lateness_us"]) * 1e3)
+        due = deadline - spin_ns  # the pacing sleep's end (it spins the rest)
+        got = attribute(events, due, start, loop_tid, ours, kthreads)
+        m["kernel_trace"] = got
+        verdict = str(got["verdict"])
+        classes[verdict_class(verdict)] = classes.get(verdict_class(verdict), 0) + 1
+        detail[verdict] = detail.get(verdict, 0) + 1
+        windows.append((due - 1_000_000, start + 500_000))
+    for m, lines in zip(misses, excerpts(text, windows), strict=True):
+        m["kernel_trace"]["lines"] = lines
+    timing["miss_trace"] = classes
+    timing["miss_trace_detail"] = detail
+    result["kernel_trace"] = {
+        "note": note,
+        "events": len(events),
+        "span_s": [events[0].ts_ns / 1e9, events[-1].ts_ns / 1e9] if events else None,
+    }
+
+
 def run_condition(
-    profile: str, rate: int, load: bool, fifo: bool, seconds: float, kernel: str = "compiled"
+    profile: str,
+    rate: int,
+    load: bool,
+    fifo: bool,
+    seconds: float,
+    kernel: str = "compiled",
+    trace: bool = False,
+    extra: tuple[str, ...] = (),
 ) -> dict:
     load_before = os.getloadavg()  # other work on the machine (a shared one: say so)
     steal_before = steal_ms()
@@ -76,19 +127,28 @@ def run_condition(
         str(seconds),
         "--set",
         f"loop.kernel={kernel}",
+        *extra,
     )
     if fifo:
         cmd += ["--realtime-priority", "80", "--lock-memory"]
     else:  # a daemon started by hand runs SCHED_FIFO 50 unless told 0
         cmd += ["--realtime-priority", "0"]
+    tracer = KernelTrace(f"coachd_loop_{os.getpid()}") if trace else None
+    note = tracer.start() if tracer is not None else ""
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
+        trace_text = tracer.stop() if tracer is not None else ""
     finally:
+        if tracer is not None:
+            tracer.close()
         for h in hogs:
             h.kill()
             h.wait()
     text = proc.stdout
     result = json.loads(text[text.index("{") :])
+    if tracer is not None:
+        attribute_misses(result, trace_text, note)
+    result["extra_args"] = list(extra)
     result.update(load=load, fifo_requested=fifo, loadavg_before=load_before, kernel=kernel)
     result["loadavg_after"] = os.getloadavg()
     result["steal_ms"] = steal_ms() - steal_before  # the hypervisor's, during the run
@@ -173,6 +233,11 @@ def table(rows: list[dict]) -> str:
         )
         end = "ran to time" if r["fault"] is None else f"FAULT: {r['fault']}"
         causes = ", ".join(f"{k} {v}" for k, v in t.get("miss_causes", {}).items() if v) or "–"
+        traced = t.get("miss_trace")
+        if traced is not None:
+            causes += "; kernel trace: " + (
+                ", ".join(f"{k} {v}" for k, v in sorted(t["miss_trace_detail"].items())) or "–"
+            )
         chance = t.get("steal_chance", float("nan"))
         if chance == chance:  # not NaN: some misses were the hypervisor's
             causes += f" (chance {100 * chance:.1f} %)"
@@ -215,10 +280,27 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="only the in-process part: the numeric call alone and a policy swap, per kernel",
     )
+    ap.add_argument(
+        "--kernel-trace",
+        action="store_true",
+        help="record the kernel's scheduling trace (tracefs, root) and name what ran on the "
+        "loop's CPU in each missed deadline",
+    )
+    ap.add_argument("--rates", nargs="+", type=int, default=None, help="only these loop rates (Hz)")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a profile override for every condition's daemon (e.g. loop.isolate_cpu=1)",
+    )
+    ap.add_argument("--skip-in-process", action="store_true", help="only the daemon conditions")
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
-    if args.in_process or not args.render:
+    ap_skip = args.skip_in_process
+    if args.in_process or not (args.render or ap_skip):
         micro = in_process()
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "in_process.json").write_text(json.dumps(micro, indent=1))
@@ -233,11 +315,17 @@ def main(argv: list[str] | None = None) -> int:
         runs = [
             (c, k)
             for c in CONDITIONS
-            if args.profiles is None or c[0] in args.profiles
+            if (args.profiles is None or c[0] in args.profiles)
+            and (args.rates is None or c[1] in args.rates)
             for k in args.kernels
         ]
         for (profile, rate, load, fifo), kernel in tqdm(runs, desc="loop timing", unit="run"):
-            rows.append(run_condition(profile, rate, load, fifo, args.seconds, kernel))
+            extra = tuple(a for o in args.overrides for a in ("--set", o))
+            rows.append(
+                run_condition(
+                    profile, rate, load, fifo, args.seconds, kernel, args.kernel_trace, extra
+                )
+            )
         doc = {
             "benchmark": "loop_timing",
             "seconds_per_condition": args.seconds,

@@ -22,6 +22,7 @@ import json
 import logging
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import asdict, replace
@@ -36,6 +37,7 @@ from coachd.config.errors import ProfileError
 from coachd.config.loader import OVERRIDE, LoadedProfile, resolve
 from coachd.daemon.bus_link import BusLink
 from coachd.daemon.core import DaemonCore, Phase
+from coachd.daemon.kernel_trace import our_threads
 from coachd.daemon.notify import SystemdNotifier, describe
 from coachd.daemon.realtime import queue_logging, restore_logging, take_inherited_realtime
 from coachd.daemon.record import RolloutRecord
@@ -147,6 +149,8 @@ def run_daemon(
     stopping: dict[str, object] = {}
     notify = SystemdNotifier()
     log_writer = queue_logging()  # the loop's records go to a writer thread, not to stderr
+    loop_tid = threading.get_native_id()  # for a kernel trace: whose switches are the loop's
+    threads: dict[int, str] = {}
     try:  # from here on everything is closed however it ends (a robot that never answers too)
         notes = core.start()  # the driver is connected when this returns
         if any("not permitted" in n for n in notes):
@@ -156,6 +160,7 @@ def run_daemon(
                 "CAP_SYS_NICE, or the systemd units), or run with --realtime-priority 0 knowingly"
             )
         notify.ready(describe(core))
+        threads.update(our_threads())
         max_misses = core.config.max_consecutive_misses
         if mode != "serve":
             core.arm()
@@ -186,6 +191,7 @@ def run_daemon(
                     "teacher reload on their own SIGHUP."
                 )
         notify.stopping()
+        threads.update(our_threads())  # the bus's threads, started meanwhile
         stopping = _stop_to_standstill(core, link)
     finally:
         for s, handler in old.items():
@@ -207,6 +213,9 @@ def run_daemon(
         "phase": core.phase.value,
         "fault": None if core.gate.latched is None else core.gate.latched.detail,
         "realtime": notes,
+        "loop_tid": loop_tid,
+        "spin_s": setup.loop.spin,
+        "threads": {str(k): v for k, v in threads.items()},
         "stop": stopping,
         "timing": asdict(timing),
         "planning": core.executor.planner.summary(),
