@@ -55,6 +55,7 @@ from pathlib import Path
 
 import numpy as np
 
+from coachd.daemon.kernel_trace import KernelTrace, attribute_file, our_threads, verdict_class
 from coachd.drivers.base import Lifecycle
 from coachd.drivers.kuka_fri.fast_decode import MonitoringDecoder
 from coachd.drivers.kuka_fri.messages import (
@@ -198,6 +199,7 @@ def attribute(
         d = daemon_late.get(seq)
         row: dict = {
             "sequence": seq,
+            "sent_s": sent,  # the robot's send (CLOCK_MONOTONIC)
             # None: lost (no reply within the robot's limit; it may have come later)
             "robot_latency_us": None if latency_us is None else round(latency_us),
         }
@@ -225,6 +227,36 @@ def attribute(
     return rows
 
 
+def trace_late_replies(
+    rows: list[dict], trace: Path, loop_tid: int, ours: dict[int, str], period_ms: int
+) -> dict:
+    """Each late or lost reply of ``rows`` told by the kernel trace kept in ``trace`` (in
+    place: ``rows[i].kernel_trace``): what ran on the daemon's CPU from the robot's send to
+    the reply's arrival (a lost one: to three periods after the send). The daemon's loop is
+    woken by the robot's datagram, not by a timer. Returns the counts by verdict and the
+    span the trace covers (a long session keeps its last part)."""
+    windows = []
+    for r in rows:
+        sent = round(r["sent_s"] * 1e9)
+        latency = r["robot_latency_us"]
+        end = sent + (3 * period_ms * 1_000_000 if latency is None else round(latency * 1e3))
+        windows.append((sent, end))
+    found, span = attribute_file(trace, windows, loop_tid, ours, timer=False)
+    detail: dict[str, int] = {}
+    classes: dict[str, int] = {}
+    for r, got in zip(rows, found, strict=True):
+        r["kernel_trace"] = got
+        v = str(got["verdict"])
+        detail[v] = detail.get(v, 0) + 1
+        classes[verdict_class(v)] = classes.get(verdict_class(v), 0) + 1
+    return {
+        "span_s": None if span is None else [span[0] / 1e9, span[1] / 1e9],
+        "kept": str(trace),
+        "late_reply_trace": classes,
+        "late_reply_trace_detail": detail,
+    }
+
+
 def _time_in(states: list, name: str, end: float) -> float:
     """Seconds the robot's session spent in ``name`` (its state log: [t, state] changes)."""
     total = 0.0
@@ -234,7 +266,12 @@ def _time_in(states: list, name: str, end: float) -> float:
     return total
 
 
-def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
+TRACE_KB = 262_144  # per CPU: a 10-minute session's last few minutes at least
+
+
+def run(
+    period_ms: int, seconds: float, out_dir: Path, trace: bool = False, isolate: bool = False
+) -> dict:
     load_before = os.getloadavg()
     port = _free_udp_port()  # not 30200: another daemon on this machine may hold it
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -253,11 +290,14 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
             "driver.bind=127.0.0.1",
             "--set",
             f"driver.port={port}",
+            *(["--set", f"loop.isolate_cpu={_cpus()[1]}"] if isolate else []),
         ),
         stdout=subprocess.PIPE,
         stderr=log,
         text=True,
     )
+    tracer = KernelTrace(f"coachd_fri_{os.getpid()}", TRACE_KB) if trace else None
+    trace_note = tracer.start() if tracer is not None else ""
     _, client_cpu = _cpus()
     if client_cpu is not None:  # off the robot's CPU (its threads, started later, inherit it)
         os.sched_setaffinity(daemon.pid, {client_cpu})
@@ -280,6 +320,10 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     out, _ = daemon.communicate(timeout=60)
     log.close()
     stolen = steal.stop()
+    kept = out_dir / "traces" / f"session_{period_ms}ms.txt.gz"
+    if tracer is not None:
+        tracer.stop(kept)
+        tracer.close()
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {robot_err.strip()[-500:]}")
     robot = json.loads(robot_out)
@@ -288,9 +332,21 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
     robot_cpu, client_cpu = _cpus()
     cpus = {"robot": robot_cpu, "client": client_cpu}
     daemon_late = parse_late_replies((out_dir / f"daemon_{period_ms}ms.log").read_text())
+    late = attribute(
+        robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+    )
+    traced = None
+    if tracer is not None:
+        ours = {int(k): v for k, v in d.get("threads", {}).items()}
+        ours[emu.pid] = "robot emulator"
+        traced = trace_late_replies(late, kept, int(d["loop_tid"]), ours, period_ms)
+        traced["note"] = trace_note
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
+        "isolated": isolate,
+        "daemon_notes": d.get("realtime", []),
+        "kernel_trace": traced,
         # how long the robot kept the overlay: the whole ``seconds`` unless the session ended
         "commanding_held_s": round(_time_in(states, "COMMANDING_ACTIVE", states[-1][0]), 3),
         "loadavg_before": load_before,
@@ -299,9 +355,7 @@ def run(period_ms: int, seconds: float, out_dir: Path) -> dict:
         "daemon": {k: d[k] for k in ("rollouts", "completed", "phase", "fault", "timing")},
         "cpus": cpus,
         "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
-        "late_replies": attribute(
-            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
-        ),
+        "late_replies": late,
     }
 
 
@@ -393,8 +447,17 @@ def _late_from_driver(drv) -> dict[int, dict[str, float]]:
     return out
 
 
-def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None) -> dict:
+def in_process(
+    period_ms: int,
+    seconds: float,
+    codec: str = "compiled",
+    out=None,
+    trace: bool = False,
+    isolate: bool = False,
+) -> dict:
     """Receive → reply inside the client, the daemon core running roll-outs back to back."""
+    import threading
+
     from coachd.daemon.core import Phase
     from coachd.daemon.setup import build_core, daemon_setup
 
@@ -431,12 +494,21 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None
     stages = np.zeros((len(STAGES), capacity), dtype=np.int64)
     commanding = np.zeros(capacity, dtype=bool)
     n = 0
-    core.config = replace(core.config, realtime_priority=70)
+    core.config = replace(
+        core.config,
+        realtime_priority=70,
+        isolate_cpu=client_cpu if isolate and client_cpu is not None else None,
+    )
     out_dir = OUT if out is None else out
     out_dir.mkdir(parents=True, exist_ok=True)
     steal = StealSampler(out_dir / f"steal_in_process_{period_ms}ms_{codec}.json")
+    tracer = KernelTrace(f"coachd_fri_inproc_{os.getpid()}", TRACE_KB) if trace else None
+    trace_note = tracer.start() if tracer is not None else ""
+    kept = out_dir / "traces" / f"in_process_{period_ms}ms_{codec}.txt.gz"
+    notes: list[str] = []
     try:
-        core.start()
+        notes = core.start()
+        threads = our_threads()
         while n < capacity and core.phase is not Phase.FAULT:
             active = drv.lifecycle is Lifecycle.ACTIVE
             sent = drv.sent
@@ -466,6 +538,9 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None
             emu.send_signal(signal.SIGTERM)
         out_text, err = emu.communicate(timeout=60)
         stolen = steal.stop()
+        if tracer is not None:
+            tracer.stop(kept)
+            tracer.close()
         os.sched_setaffinity(0, affinity)
     if emu.returncode != 0:
         raise SystemExit(f"the FRI emulator failed: {err.strip()[-500:]}")
@@ -473,9 +548,22 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None
     states = robot["states"]
     cpus = {"robot": _cpus()[0], "client": client_cpu}
     daemon_late = _late_from_driver(drv)
+    late = attribute(
+        robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
+    )
+    traced = None
+    if tracer is not None:
+        me = threading.get_native_id()
+        ours = {k: v for k, v in threads.items() if k != me}
+        ours[emu.pid] = "robot emulator"
+        traced = trace_late_replies(late, kept, me, ours, period_ms)
+        traced["note"] = trace_note
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
+        "isolated": isolate,
+        "daemon_notes": notes,
+        "kernel_trace": traced,
         "commanding_held_s": round(_time_in(states, "COMMANDING_ACTIVE", states[-1][0]), 3),
         "receive_to_reply_commanding": _percentiles(latency[:n][commanding[:n]]),
         "receive_to_reply_not_commanding": _percentiles(latency[:n][~commanding[:n]]),
@@ -494,9 +582,7 @@ def in_process(period_ms: int, seconds: float, codec: str = "compiled", out=None
         "codec": codec,
         "cpus": cpus,
         "steal_s": {who: total_steal_s(stolen, cpu) for who, cpu in cpus.items()},
-        "late_replies": attribute(
-            robot["late_replies"], daemon_late, stolen, cpus, robot_lost=robot["lost_replies"]
-        ),
+        "late_replies": late,
         "cycle_kernel": core.config.kernel,  # compiled: issue 15's one call; reference: Python
         "rollouts": core.rollouts,
         "robot_missed_replies": robot["missed_replies"],
@@ -575,10 +661,13 @@ def _slowest_text(late: list[dict]) -> str:
             f" ({d['queued']} queued + {d['woken_late']} woken late + {d['gil']} GIL + "
             f"{d['cycle']} cycle)"
         )
+    traced = ""
+    if "kernel_trace" in r:
+        traced = f"; kernel trace: {r['kernel_trace']['verdict']}"
     if r["robot_latency_us"] is None:
         after = d["arrival_to_sent_us"] / 1e3
-        return f"lost (answered {after:.2f} ms after arrival{split}): {r['cause']}"
-    return f"{r['robot_latency_us'] / 1e3:.2f} ms{split}: {r['cause']}"
+        return f"lost (answered {after:.2f} ms after arrival{split}): {r['cause']}{traced}"
+    return f"{r['robot_latency_us'] / 1e3:.2f} ms{split}: {r['cause']}{traced}"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -604,12 +693,28 @@ def main(argv: list[str] | None = None) -> int:
         default=["compiled", "python"],
         help="with --in-process: the driver's codec(s), compared in one run",
     )
+    ap.add_argument(
+        "--kernel-trace",
+        action="store_true",
+        help="record the kernel's scheduling trace (tracefs, root) and name what ran on the "
+        "daemon's CPU for each late or lost reply (kept under OUT/traces, not committed)",
+    )
+    ap.add_argument(
+        "--isolate",
+        action="store_true",
+        help="give the daemon's loop its CPU (loop.isolate_cpu: its other threads, the movable "
+        "interrupts, unbound work queues and kernel threads on the robot's CPU)",
+    )
     args = ap.parse_args(argv)
     if args.in_process:
         periods = args.periods or [5, 2, 1]
         result = {
             "decode": decode_cost(),
-            "runs": [in_process(p, args.seconds, c, args.out) for p in periods for c in args.codec],
+            "runs": [
+                in_process(p, args.seconds, c, args.out, args.kernel_trace, args.isolate)
+                for p in periods
+                for c in args.codec
+            ],
         }
         args.out.mkdir(parents=True, exist_ok=True)
         name = (
@@ -620,7 +725,10 @@ def main(argv: list[str] | None = None) -> int:
         (args.out / name).write_text(json.dumps(result, indent=1))
         print(in_process_table(result["runs"]))
         return 0
-    rows = [run(p, args.seconds, args.out) for p in args.periods or [5, 2, 1]]
+    rows = [
+        run(p, args.seconds, args.out, args.kernel_trace, args.isolate)
+        for p in args.periods or [5, 2, 1]
+    ]
     lines = [
         "| send period | commanding held / asked | replies / expected "
         "| lost replies while commanding "

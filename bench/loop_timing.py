@@ -26,14 +26,7 @@ import sys
 import time
 from pathlib import Path
 
-from coachd.daemon.kernel_trace import (
-    KernelTrace,
-    attribute,
-    excerpts,
-    kernel_thread_pids,
-    parse_trace,
-    verdict_class,
-)
+from coachd.daemon.kernel_trace import KernelTrace, attribute_file, verdict_class
 from coachd.launch.processes import standalone_daemon
 
 OUT = Path(__file__).resolve().parent / "results" / "loop"
@@ -63,40 +56,44 @@ def steal_ms() -> float:
     return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
 
 
-def attribute_misses(result: dict, text: str, note: str) -> None:
-    """Each missed deadline of ``result`` told by the kernel trace ``text``: what ran on
-    the loop's CPU from the pacing sleep's due end to the cycle's start (in place:
+def attribute_misses(result: dict, trace: Path, note: str = "") -> None:
+    """Each missed deadline of ``result`` told by the kernel trace kept in ``trace``: what
+    ran on the loop's CPU from the pacing sleep's due end to the cycle's start (in place:
     ``timing.misses[i].kernel_trace`` with a trace excerpt, ``timing.miss_trace`` counts by
     class, ``timing.miss_trace_detail`` by verdict)."""
     timing = result["timing"]
     misses = timing.get("misses", [])
-    events = parse_trace(text)
     loop_tid = int(result["loop_tid"])
     ours = {int(k): v for k, v in result.get("threads", {}).items() if int(k) != loop_tid}
-    kthreads = kernel_thread_pids()
     spin_ns = round(float(result.get("spin_s", 200e-6)) * 1e9)
     windows = []
-    classes: dict[str, int] = {}
-    detail: dict[str, int] = {}
     for m in misses:
         start = int(m["start_ns"])
         deadline = start - round(float(m["lateness_us"]) * 1e3)
-        due = deadline - spin_ns  # the pacing sleep's end (it spins the rest)
-        got = attribute(events, due, start, loop_tid, ours, kthreads)
+        windows.append((deadline - spin_ns, start))  # from the pacing sleep's due end
+    # woken half a period late or more: inside the sleep call throughout the window
+    half_us = 0.5e6 / float(result["rate_hz"])
+    asleep = [float(m["woken_late_us"]) >= half_us for m in misses]
+    found, span = attribute_file(trace, windows, loop_tid, ours, asleep=asleep)
+    classes: dict[str, int] = {}
+    detail: dict[str, int] = {}
+    for m, got in zip(misses, found, strict=True):
         m["kernel_trace"] = got
         verdict = str(got["verdict"])
         classes[verdict_class(verdict)] = classes.get(verdict_class(verdict), 0) + 1
         detail[verdict] = detail.get(verdict, 0) + 1
-        windows.append((due - 1_000_000, start + 500_000))
-    for m, lines in zip(misses, excerpts(text, windows), strict=True):
-        m["kernel_trace"]["lines"] = lines
     timing["miss_trace"] = classes
     timing["miss_trace_detail"] = detail
     result["kernel_trace"] = {
         "note": note,
-        "events": len(events),
-        "span_s": [events[0].ts_ns / 1e9, events[-1].ts_ns / 1e9] if events else None,
+        "span_s": None if span is None else [span[0] / 1e9, span[1] / 1e9],
+        "kept": str(trace),
     }
+
+
+def trace_path(out: Path, profile: str, rate: int, load: bool, fifo: bool, kernel: str) -> Path:
+    sched = "fifo" if fifo else "other"
+    return out / "traces" / f"{profile}_{rate}_{'hogs' if load else 'idle'}_{sched}_{kernel}.txt.gz"
 
 
 def run_condition(
@@ -108,6 +105,7 @@ def run_condition(
     kernel: str = "compiled",
     trace: bool = False,
     extra: tuple[str, ...] = (),
+    keep_trace: Path | None = None,
 ) -> dict:
     load_before = os.getloadavg()  # other work on the machine (a shared one: say so)
     steal_before = steal_ms()
@@ -137,7 +135,8 @@ def run_condition(
     note = tracer.start() if tracer is not None else ""
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
-        trace_text = tracer.stop() if tracer is not None else ""
+        if tracer is not None and keep_trace is not None:
+            tracer.stop(keep_trace)
     finally:
         if tracer is not None:
             tracer.close()
@@ -146,8 +145,8 @@ def run_condition(
             h.wait()
     text = proc.stdout
     result = json.loads(text[text.index("{") :])
-    if tracer is not None:
-        attribute_misses(result, trace_text, note)
+    if tracer is not None and keep_trace is not None:  # (kept, not committed: tens of MB)
+        attribute_misses(result, keep_trace, note)
     result["extra_args"] = list(extra)
     result.update(load=load, fifo_requested=fifo, loadavg_before=load_before, kernel=kernel)
     result["loadavg_after"] = os.getloadavg()
@@ -273,7 +272,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--profiles", nargs="+", default=None, help="only these profiles' conditions")
     ap.add_argument(
-        "--render", action="store_true", help="re-render table.md from the results.json there"
+        "--render",
+        action="store_true",
+        help="re-render table.md from the results.json there (with --kernel-trace: attribute "
+        "its misses again from the traces it kept)",
     )
     ap.add_argument(
         "--in-process",
@@ -310,6 +312,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         doc = json.loads((args.out / "results.json").read_text())
         rows, args.seconds = doc["conditions"], doc["seconds_per_condition"]
+        if args.kernel_trace:  # attribute the misses again from the traces kept there
+            for r in rows:
+                if r.get("kernel_trace"):
+                    attribute_misses(r, Path(r["kernel_trace"]["kept"]), r["kernel_trace"]["note"])
+            (args.out / "results.json").write_text(json.dumps(doc, indent=1))
     else:
         rows = []
         runs = [
@@ -323,7 +330,17 @@ def main(argv: list[str] | None = None) -> int:
             extra = tuple(a for o in args.overrides for a in ("--set", o))
             rows.append(
                 run_condition(
-                    profile, rate, load, fifo, args.seconds, kernel, args.kernel_trace, extra
+                    profile,
+                    rate,
+                    load,
+                    fifo,
+                    args.seconds,
+                    kernel,
+                    args.kernel_trace,
+                    extra,
+                    keep_trace=trace_path(args.out, profile, rate, load, fifo, kernel)
+                    if args.kernel_trace
+                    else None,
                 )
             )
         doc = {

@@ -171,10 +171,13 @@ def test_a_timer_that_reaches_an_idle_cpu_late_with_nothing_recorded_is_the_hype
     assert got["before_wakeup_events"] == 1  # only the late interrupt itself
 
 
-def test_a_silence_shorter_than_a_tick_while_a_task_ran_is_that_task() -> None:
-    # our zenoh thread is on CPU 1 when the timer is due; the interrupt comes 2 ms late with
-    # nothing recorded: interrupts off in its kernel code, or the hypervisor — less than a
-    # tick cannot tell them apart, so the task that held the CPU is named
+def test_a_due_timer_held_back_while_a_task_ran_is_the_hypervisor_and_a_held_switch_the_task() -> (
+    None
+):
+    # our zenoh thread is on CPU 1 when the timer is due; its interrupt comes 2 ms late
+    # with nothing recorded: only the virtual CPU not running (or interrupts off that
+    # long) holds a due timer back
+    ours = {5001: "zenoh rx-2"}
     text = "\n".join(
         [
             switch(1, 0.0, LOOPT, ZENOH),
@@ -185,15 +188,25 @@ def test_a_silence_shorter_than_a_tick_while_a_task_ran_is_that_task() -> None:
             line(0, 13.0, IDLE1, "local_timer_entry", "vector=236"),
         ]
     )
-    got = attribute(parse_trace(text), ns(10.0), ns(12.06), LOOP, ours={5001: "zenoh rx-2"})
+    got = attribute(parse_trace(text), ns(10.0), ns(12.06), LOOP, ours=ours)
+    assert got["verdict"] == "hypervisor"
+    assert 1900 < got["paused_us"] < 2100
+    # the timer in time, then the thread holds the CPU 2 ms before the switch (its kernel
+    # code, not preemptible): that thread
+    text = "\n".join(
+        [
+            switch(1, 0.0, LOOPT, ZENOH),
+            line(1, 10.0, ZENOH, "local_timer_entry", "vector=236"),
+            wakeup(1, 10.01, ZENOH, 1),
+            line(1, 10.02, ZENOH, "local_timer_exit", "vector=236"),
+            switch(1, 12.05, ZENOH, LOOPT, prio=19),
+            line(0, 13.0, IDLE1, "local_timer_entry", "vector=236"),
+        ]
+    )
+    got = attribute(parse_trace(text), ns(10.0), ns(12.06), LOOP, ours=ours)
     assert got["verdict"] == "ours:zenoh rx-2"
     assert got["paused_us"] == 0
-    # longer than a tick with the same task: no tick reached it either
-    text = text.replace(at(12.0), at(15.0)).replace(at(12.01), at(15.01))
-    text = text.replace(at(12.02), at(15.02)).replace(at(12.05), at(15.05))
-    text = text.replace(at(13.0), at(16.0))
-    got = attribute(parse_trace(text), ns(10.0), ns(15.06), LOOP, ours={5001: "zenoh rx-2"})
-    assert got["verdict"] == "hypervisor"
+    assert got["switched_from"] == "ours:zenoh rx-2"
 
 
 def test_an_interrupt_handler_that_holds_the_cpu_is_named() -> None:
@@ -264,3 +277,78 @@ def test_a_timer_interrupt_that_lasts_milliseconds_is_the_hypervisor() -> None:
     got = attribute(parse_trace(text), ns(10.0), ns(11.62), LOOP)
     assert got["verdict"] == "process:python"
     assert got["paused_us"] == 0
+
+
+def test_only_the_lines_near_the_windows_are_kept_and_the_span_is_the_whole_trace() -> None:
+    from coachd.daemon.kernel_trace import lines_near
+
+    lines = [HEADER] + [
+        line(0, ms, ZENOH, "local_timer_entry", "vector=236") for ms in range(0, 1000, 10)
+    ]
+    kept, span = lines_near(lines, [(ns(200.0), ns(210.0)), (ns(600.0), ns(600.0))], 20_000_000)
+    stamps = sorted(e.ts_ns for e in parse_trace(kept))
+    assert stamps == [ns(ms) for ms in [*range(180, 240, 10), *range(580, 630, 10)]]
+    assert span == (ns(0.0), ns(990.0))
+
+
+def test_a_thread_woken_by_another_is_not_judged_by_a_timer() -> None:
+    # a robot-clocked driver waits for the robot's datagram: a quiet CPU before its wake-up
+    # is the robot not having sent yet, not a held-back timer
+    text = "\n".join(
+        [
+            switch(0, 0.0, LOOPT, ("swapper/0", 0)),
+            line(
+                1,
+                12.0,
+                ("python", 900),
+                "sched_wakeup",
+                f"comm=python3 pid={LOOP} prio=29 target_cpu=000",
+            ),
+            switch(0, 12.05, ("swapper/0", 0), LOOPT, prio=29),
+            line(1, 13.0, ("python", 900), "local_timer_entry", "vector=236"),
+        ]
+    )
+    events = parse_trace(text)
+    got = attribute(events, ns(10.0), ns(12.1), LOOP, ours={900: "robot"}, timer=False)
+    assert got["verdict"] == "ours:robot"
+    assert got["paused_us"] == 0
+    assert attribute(events, ns(10.0), ns(12.1), LOOP, ours={900: "robot"})["verdict"] == (
+        "hypervisor"
+    )
+
+
+def test_a_loop_woken_late_without_a_switch_recorded_is_judged_by_its_phases() -> None:
+    # another process was on CPU 0 when the loop's timer was due at 10 ms; the interrupt
+    # came 1.4 ms late and lasted 0.8 ms; the loop's switch-in is missing from the trace
+    other = ("tokio-rt-worker", 334)
+    text = "\n".join(
+        [
+            switch(0, 9.0, LOOPT, other),
+            line(0, 11.4, other, "local_timer_entry", "vector=236"),
+            line(
+                0, 11.41, other, "sched_wakeup", f"comm=python3 pid={LOOP} prio=19 target_cpu=000"
+            ),
+            line(0, 12.2, other, "local_timer_exit", "vector=236"),
+            line(0, 13.0, LOOPT, "local_timer_entry", "vector=236"),
+        ]
+    )
+    got = attribute(parse_trace(text), ns(10.0), ns(12.3), LOOP)
+    assert got["verdict"] == "hypervisor"
+    assert got["switched_from"] == "not recorded"
+    assert 2100 < got["paused_us"] < 2300
+
+
+def test_a_loop_current_but_silent_inside_its_sleep_is_not_its_own_work() -> None:
+    # the loop is current on CPU 1 through the window and nothing is recorded for 2 ms:
+    # in its sleep call (it woke late) that is no work of its own; running its cycle it is
+    text = "\n".join(
+        [
+            switch(1, 0.0, IDLE1, LOOPT, prio=19),
+            line(1, 12.0, LOOPT, "local_timer_entry", "vector=236"),
+            line(1, 12.01, LOOPT, "local_timer_exit", "vector=236"),
+            switch(1, 13.0, LOOPT, IDLE1),
+        ]
+    )
+    events = parse_trace(text)
+    assert attribute(events, ns(10.0), ns(12.5), LOOP, asleep=True)["verdict"] == "hypervisor"
+    assert attribute(events, ns(10.0), ns(12.5), LOOP)["verdict"] == "loop"

@@ -198,6 +198,12 @@ class Loop(Section):
         None, description="SCHED_FIFO priority of the loop thread (when permitted)"
     )
     lock_memory: bool = Field(False, description="mlockall (when permitted)")
+    isolate_cpu: Annotated[int, Field(ge=0, le=1023)] | None = Field(
+        None,
+        description="pin the loop thread to this CPU and the daemon's other threads, the "
+        "movable interrupts, the unbound work queues and kernel threads to the others (root "
+        "for the system's part; restored at exit)",
+    )
     kernel: Literal["compiled", "reference"] = Field(
         "compiled",
         description="the cycle's numbers (interpolation, Ruckig, gate, clamp): one compiled "

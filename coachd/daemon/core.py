@@ -51,6 +51,7 @@ from coachd.daemon.numeric import (
     numeric_cycle,
 )
 from coachd.daemon.realtime import (
+    CpuIsolation,
     CpuLatencyHold,
     current_realtime_priority,
     enable_realtime,
@@ -104,6 +105,7 @@ class LoopConfig:
     start_tolerance: float = 1e-3  # rad: at the start pose when Ruckig has finished
     realtime_priority: int | None = None
     lock_memory: bool = False
+    isolate_cpu: int | None = None  # the loop's own CPU (CpuIsolation), or None: not pinned
     late_threshold: float = 100e-6
     plan_reserve: float = 250e-6  # s before the sleep's end that planning stops
     kernel: str = "compiled"  # steps 3–5 in one compiled call, or "reference" (Python)
@@ -168,6 +170,7 @@ class DaemonCore:
         self._cycle_start_ns = 0
         self._cycle_end_ns = 0
         self._latency = CpuLatencyHold()
+        self._isolation = CpuIsolation()
         self.steal: StealMonitor | None = None  # the hypervisor's steal, while paced
         self._starved = 0  # cycles in a row with no slack for planning
         self._requests: deque[str] = deque(maxlen=8)
@@ -274,6 +277,8 @@ class DaemonCore:
             self.steal = StealMonitor()  # its thread runs at normal priority, never the GIL
             notes.append(f"hypervisor steal: {self.steal.description}")
             notes.append(kernel_preemption())
+            if self.config.isolate_cpu is not None:  # after the sampler's thread exists
+                notes.extend(self._isolation.isolate(self.config.isolate_cpu))
         gc.collect()
         gc.freeze()  # everything allocated so far is never scanned again
         gc.disable()
@@ -292,6 +297,7 @@ class DaemonCore:
         gc.enable()
         gc.unfreeze()
         self._latency.release()
+        self._isolation.restore()
         restore_normal_scheduling()
         self.driver.shutdown()
 

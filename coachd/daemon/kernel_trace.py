@@ -20,7 +20,9 @@ events and an attribution out. A miss is told in two phases:
 In both, the time on the CPU is split by what held it (a kernel thread, an
 interrupt or softirq, another thread of ours, another process). Silences — no
 event at all on the CPU — that no guest code explains are the hypervisor's (the
-virtual CPU was not running): on an idle CPU past a due timer, inside a local
+virtual CPU was not running): past the due timer before its interrupt came (only
+interrupts off hold a due timer back, and a mainline kernel keeps them off for
+microseconds), on an idle CPU with the thread woken, inside a local
 timer or IPI handler long after its few microseconds of work (its exit to the
 hypervisor to program the next deadline did not come back), or longer than a
 scheduler tick (HZ 250: a busy CPU is interrupted every 4 ms). A miss is
@@ -84,7 +86,7 @@ KTHREAD_PREFIXES = (
     "pool_workqueue",
 )
 TICK_NS = 4_000_000  # HZ 250: a busy CPU takes the scheduler tick at least this often
-IDLE_SILENCE_NS = 100_000  # an idle CPU past a due timer: its interrupt should be there
+IDLE_SILENCE_NS = 100_000  # a CPU past a due timer, or idle with a thread woken
 # the local timer's handler takes 18 µs p50, 37 µs p99, 114 µs at most on this VM when
 # nothing runs (10 s of trace, 5,434 interrupts): a longer silence inside one is not its work
 VECTOR_SILENCE_NS = 200_000
@@ -278,10 +280,19 @@ class _Span:
     events: int = 0
 
 
-def _paused(gap_ns: int, who: str) -> bool:
-    """Whether a silence this long, with ``who`` current, is the virtual CPU not running."""
+def _paused(gap_ns: int, who: str, timer_due: bool) -> bool:
+    """Whether a silence this long, with ``who`` current, is the virtual CPU not running.
+
+    ``timer_due``: the loop's timer was due throughout (before its wake-up). Only the
+    virtual CPU not running, or kernel code with interrupts off that long (which a
+    mainline kernel keeps to microseconds), holds a due timer's interrupt back; kernel
+    code that merely cannot be preempted does not (it delays the switch after the
+    wake-up instead, and is named for it)."""
     if gap_ns >= TICK_NS:  # not even the scheduler tick came
         return True
+    if timer_due and not (who.startswith("irq:") and who not in _VECTOR_LABELS):
+        # (a device's interrupt handler runs with interrupts off: it can hold a timer back)
+        return gap_ns >= IDLE_SILENCE_NS
     if who == "idle":  # an idle CPU with a timer due (or a thread woken) does not wait
         return gap_ns >= IDLE_SILENCE_NS
     # the local timer's and the IPIs' handlers run microseconds; what is left of a long
@@ -295,6 +306,8 @@ def _timeline(
     begin_ns: int,
     end_ns: int,
     label: Callable[[int, str], str],
+    timer_due: bool = False,
+    asleep: bool = False,
 ) -> _Span:
     """What ran on ``cpu`` in [begin, end): per label (a task, or the interrupt it was
     inside), with the silences :func:`_paused` judges the hypervisor's taken out."""
@@ -309,7 +322,7 @@ def _timeline(
             return
         who = nest[-1] if nest else current
         gap = until - t
-        if _paused(gap, who):
+        if _paused(gap, "idle" if asleep and who == "loop" else who, timer_due):
             span.paused_ns += gap
         else:
             span.spent[who] = span.spent.get(who, 0) + gap
@@ -359,6 +372,8 @@ def attribute(
     ours: Mapping[int, str] | None = None,
     kernel_threads: frozenset[int] | set[int] = frozenset(),
     tolerance_ns: int = 20_000,
+    timer: bool = True,
+    asleep: bool = False,
 ) -> dict[str, object]:
     """Who had the loop's CPU between ``due_ns`` (the pacing sleep should have ended) and
     ``ran_ns`` (the loop thread ran again), from a parsed trace.
@@ -371,6 +386,12 @@ def attribute(
     the CPU longest (``kernel_thread:…``, ``irq:…``, ``softirq:…``, ``ours:…``,
     ``process:…``; ``loop`` when the loop thread itself ran through the window: it never
     slept); ``not_in_trace`` when the trace does not cover the window.
+
+    ``timer``: the loop is woken by its own timer, due at ``due_ns`` (a silence before
+    the wake-up is then the hypervisor's); False for a thread woken by another (a
+    robot-clocked driver, by the robot's datagram). ``asleep``: the loop was inside its
+    sleep call throughout (its own stamps say it woke late): if it is never switched out,
+    a silence while it is current is not its own work either.
     """
     ours = ours or {}
 
@@ -397,7 +418,7 @@ def attribute(
         ):
             switched = e
             break
-    if switched is None:
+    if switched is None and woken is None:
         # the loop was never switched out (it ran or spun): what took its CPU meanwhile
         i = _first_at(events, due_ns)
         cpu = next(
@@ -412,7 +433,9 @@ def attribute(
         if cpu < 0:
             out["verdict"] = "not_in_trace"
             return out
-        span = _timeline(events, cpu, due_ns, ran_ns, label)
+        # inside its sleep call throughout (the daemon saw it wake late), a silence while
+        # the loop is current is not its work: nanosleep's path takes microseconds
+        span = _timeline(events, cpu, due_ns, ran_ns, label, asleep=asleep)
         out.update(
             cpu=cpu,
             ran=_us(span.spent),
@@ -422,22 +445,30 @@ def attribute(
             verdict=_verdict(late_ns, [span], exclude=()),
         )
         return out
-    run_cpu = switched.cpu
-    wake_ns = woken.ts_ns if woken is not None else switched.ts_ns
+    if switched is None:  # woken, but its switch-in is not in the trace: it ran by ran_ns
+        assert woken is not None
+        run_cpu = int(woken.fields.get("target_cpu", woken.cpu))
+        switch_ns = ran_ns
+        switched_from = "not recorded"
+    else:
+        run_cpu = switched.cpu
+        switch_ns = switched.ts_ns
+        switched_from = label(int(switched.fields["prev_pid"]), switched.fields["prev_comm"])
+    wake_ns = woken.ts_ns if woken is not None else switch_ns
     # the timer fires on the CPU the loop slept on; the wake-up is recorded there
     timer_cpu = woken.cpu if woken is not None else run_cpu
-    before = _timeline(events, timer_cpu, due_ns, max(due_ns, wake_ns), label)
-    after = _timeline(events, run_cpu, wake_ns, switched.ts_ns, label)
+    before = _timeline(events, timer_cpu, due_ns, max(due_ns, wake_ns), label, timer_due=timer)
+    after = _timeline(events, run_cpu, wake_ns, switch_ns, label)
     longest = before if before.longest_ns >= after.longest_ns else after
     out.update(
         timer_cpu=timer_cpu,
         run_cpu=run_cpu,
         woken_late_us=(wake_ns - due_ns) / 1e3,
-        switched_in_late_us=(switched.ts_ns - due_ns) / 1e3,
+        switched_in_late_us=(switch_ns - due_ns) / 1e3,
         before_wakeup=_us(before.spent),
         before_wakeup_events=before.events,
         after_wakeup=_us(after.spent),
-        switched_from=label(int(switched.fields["prev_pid"]), switched.fields["prev_comm"]),
+        switched_from=switched_from,
         paused_us=(before.paused_ns + after.paused_ns) / 1e3,
         silence_us=longest.longest_ns / 1e3,
         silence_during=longest.longest_label,
@@ -498,12 +529,24 @@ class KernelTrace:
         self.started = True
         return f"kernel trace recorded in {self.dir} ({self.buffer_kb} KiB per CPU, clock mono)"
 
-    def stop(self) -> str:
-        """Stop recording and return the trace's text (empty if it never started)."""
+    def stop(self, to: Path | None = None) -> str:
+        """Stop recording. With ``to``, stream the trace into that gzip file and return its
+        path (a long run's trace is hundreds of MB of text); else return the text."""
         if not self.started:
             return ""
         (self.dir / "tracing_on").write_text("0")
-        return (self.dir / "trace").read_text(errors="replace")
+        if to is None:
+            return (self.dir / "trace").read_text(errors="replace")
+        import gzip
+        import shutil
+
+        to.parent.mkdir(parents=True, exist_ok=True)
+        with (
+            open(self.dir / "trace", errors="replace") as src,
+            gzip.open(to, "wt", compresslevel=1) as dst,
+        ):
+            shutil.copyfileobj(src, dst, 1 << 20)
+        return str(to)
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
@@ -531,7 +574,38 @@ def our_threads() -> dict[int, str]:
 _STAMP = re.compile(r"\]\s+(?:\S{4,5}\s+)?(\d+)\.(\d+):")
 
 
-def excerpts(text: str, windows: list[tuple[int, int]], limit: int = 120) -> list[list[str]]:
+def _stamp_ns(line: str) -> int | None:
+    m = _STAMP.search(line)
+    return None if m is None else int(m[1]) * 1_000_000_000 + int(m[2].ljust(9, "0")[:9])
+
+
+def lines_near(
+    lines: Iterable[str], windows: list[tuple[int, int]], margin_ns: int = 50_000_000
+) -> tuple[list[str], tuple[int, int] | None]:
+    """The lines within ``margin_ns`` of any window (enough before it to know who was on
+    each CPU), and the span of the whole trace (first and last stamp; None if empty): a
+    long trace is parsed only where it is looked at."""
+    spans = sorted((b - margin_ns, e + margin_ns) for b, e in windows)
+    kept: list[str] = []
+    first = last = None
+    k = 0
+    for line in lines:
+        ts = _stamp_ns(line)
+        if ts is None:
+            continue
+        if first is None:
+            first = ts
+        last = ts
+        while k < len(spans) and spans[k][1] < ts:
+            k += 1
+        if k < len(spans) and spans[k][0] <= ts:
+            kept.append(line.rstrip("\n"))
+    return kept, None if first is None else (first, last)
+
+
+def excerpts(
+    text: str | Iterable[str], windows: list[tuple[int, int]], limit: int = 120
+) -> list[list[str]]:
     """The trace's lines in each ``[begin_ns, end_ns]`` window (at most ``limit`` each), for
     a reader to check an attribution against (the whole trace is tens of MB)."""
     out: list[list[str]] = [[] for _ in windows]
@@ -539,14 +613,39 @@ def excerpts(text: str, windows: list[tuple[int, int]], limit: int = 120) -> lis
         return out
     lo = min(b for b, _ in windows)
     hi = max(e for _, e in windows)
-    for line in text.splitlines():
-        m = _STAMP.search(line)
-        if m is None:
-            continue
-        ts = int(m[1]) * 1_000_000_000 + int(m[2].ljust(9, "0")[:9])
-        if ts < lo or ts > hi:
+    for line in text.splitlines() if isinstance(text, str) else text:
+        ts = _stamp_ns(line)
+        if ts is None or ts < lo or ts > hi:
             continue
         for k, (b, e) in enumerate(windows):
             if b <= ts <= e and len(out[k]) < limit:
                 out[k].append(line.strip())
     return out
+
+
+def attribute_file(
+    path: Path | str,
+    windows: list[tuple[int, int]],
+    loop_tid: int,
+    ours: Mapping[int, str] | None = None,
+    timer: bool = True,
+    asleep: list[bool] | None = None,
+) -> tuple[list[dict[str, object]], tuple[int, int] | None]:
+    """:func:`attribute` for each ``(due_ns, ran_ns)`` window of a trace kept by
+    :meth:`KernelTrace.stop` (gzip), each with its trace lines (from a millisecond
+    before it); and the span the trace covers."""
+    import gzip
+
+    with gzip.open(path, "rt", errors="replace") as f:
+        kept, span = lines_near(f, windows)
+    events = parse_trace(kept)
+    kthreads = kernel_thread_pids()
+    slept = asleep or [False] * len(windows)
+    out = [
+        attribute(events, d, r, loop_tid, ours, kthreads, timer=timer, asleep=a)
+        for (d, r), a in zip(windows, slept, strict=True)
+    ]
+    shown = excerpts(kept, [(d - 1_000_000, r + 500_000) for d, r in windows])
+    for got, lines in zip(out, shown, strict=True):
+        got["lines"] = lines
+    return out, span

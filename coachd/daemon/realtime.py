@@ -30,6 +30,7 @@ import logging.handlers
 import os
 import queue
 import struct
+import threading
 
 log = logging.getLogger("coachd.daemon")
 
@@ -194,3 +195,122 @@ def kernel_preemption() -> str:
             "work on its CPU to yield (boot with preempt=full, or a PREEMPT_RT kernel)"
         )
     return f"kernel preemption: {model} ({source})"
+
+
+class CpuIsolation:
+    """Give the loop thread one CPU to itself, as far as this process may (opt-in,
+    ``loop.isolate_cpu``); :meth:`restore` puts back every system setting it changed.
+
+    * the loop thread is pinned to ``cpu``; every other thread of the daemon (the
+      planner, the steal sampler, the log writer, the bus's) to the other CPUs;
+    * every interrupt the kernel lets move (``/proc/irq/N/smp_affinity_list``) and
+      the unbound work queues (``/sys/devices/virtual/workqueue/cpumask``) go to the
+      other CPUs, and every kernel thread that accepts an affinity (the unbound ones,
+      such as ``kdamond``; per-CPU ones refuse) is moved there too (root only).
+
+    Other processes are left where they are: they are not the daemon's to move (on a
+    dedicated controller, ``isolcpus=`` or a cpuset does that for the whole system).
+    """
+
+    IRQ_ROOT = "/proc/irq"
+    WORKQUEUE_MASK = "/sys/devices/virtual/workqueue/cpumask"
+
+    def __init__(self) -> None:
+        self._irqs: dict[str, str] = {}  # path -> the affinity list it had
+        self._workqueue: str | None = None
+        self._kthreads: dict[int, set[int]] = {}
+        self._cpu: int | None = None
+
+    def isolate(self, cpu: int) -> list[str]:
+        """Pin and move (call from the loop thread); returns what happened, one line each."""
+        cpus = set(range(os.cpu_count() or 1))
+        if cpu not in cpus or len(cpus) < 2:
+            return [f"loop.isolate_cpu {cpu}: needs one of CPUs {sorted(cpus)} and another"]
+        others = cpus - {cpu}
+        others_list = ",".join(str(c) for c in sorted(others))
+        notes: list[str] = []
+        me = threading.get_native_id()
+        moved = 0
+        for tid in os.listdir("/proc/self/task"):
+            if int(tid) != me:
+                with contextlib.suppress(OSError):
+                    os.sched_setaffinity(int(tid), others)
+                    moved += 1
+        os.sched_setaffinity(0, {cpu})
+        self._cpu = cpu
+        notes.append(f"loop thread pinned to CPU {cpu}; {moved} other threads to CPU {others_list}")
+        irqs, refused = 0, 0
+        with contextlib.suppress(OSError):
+            for name in os.listdir(self.IRQ_ROOT):
+                path = os.path.join(self.IRQ_ROOT, name, "smp_affinity_list")
+                if not name.isdigit() or not os.path.exists(path):
+                    continue
+                try:
+                    with open(path) as f:
+                        before = f.read().strip()
+                    with open(path, "w") as f:
+                        f.write(others_list)
+                except OSError:
+                    refused += 1
+                    continue
+                self._irqs[path] = before
+                irqs += 1
+        try:
+            with open(self.WORKQUEUE_MASK) as f:
+                before = f.read().strip()
+            with open(self.WORKQUEUE_MASK, "w") as f:
+                f.write(format(sum(1 << c for c in others), "x"))
+            self._workqueue = before
+            wq = "unbound work queues moved"
+        except OSError as exc:
+            wq = f"unbound work queues not moved ({exc.strerror})"
+        kthreads = 0
+        for pid in _kernel_threads():
+            try:
+                before_set = os.sched_getaffinity(pid)
+                if before_set == others:
+                    continue
+                os.sched_setaffinity(pid, others)
+            except OSError:
+                continue  # a per-CPU kernel thread: it stays
+            self._kthreads[pid] = before_set
+            kthreads += 1
+        notes.append(
+            f"{irqs} interrupts moved to CPU {others_list} ({refused} not movable), {wq}, "
+            f"{kthreads} kernel threads moved (restored at exit)"
+        )
+        for note in notes:
+            log.info(note)
+        return notes
+
+    def restore(self) -> None:
+        for path, before in self._irqs.items():
+            with contextlib.suppress(OSError), open(path, "w") as f:
+                f.write(before)
+        self._irqs.clear()
+        if self._workqueue is not None:
+            with contextlib.suppress(OSError), open(self.WORKQUEUE_MASK, "w") as f:
+                f.write(self._workqueue)
+            self._workqueue = None
+        for pid, before in self._kthreads.items():
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(pid, before)
+        self._kthreads.clear()
+        if self._cpu is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+            self._cpu = None
+
+
+def _kernel_threads() -> list[int]:
+    """The pids of the kernel threads (children of kthreadd, pid 2)."""
+    pids = []
+    for name in os.listdir("/proc"):
+        if not name.isdigit():
+            continue
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            with open(f"/proc/{name}/stat") as f:
+                stat = f.read()
+            if int(stat.rsplit(")", 1)[1].split()[1]) == 2:
+                pids.append(int(name))
+    return pids
