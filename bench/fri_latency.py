@@ -55,7 +55,14 @@ from pathlib import Path
 
 import numpy as np
 
-from coachd.daemon.kernel_trace import KernelTrace, attribute_file, our_threads, verdict_class
+from coachd.daemon.kernel_trace import (
+    KernelTrace,
+    attribute_file,
+    our_threads,
+    parse_trace,
+    run_gaps,
+    verdict_class,
+)
 from coachd.drivers.base import Lifecycle
 from coachd.drivers.kuka_fri.fast_decode import MonitoringDecoder
 from coachd.drivers.kuka_fri.messages import (
@@ -257,6 +264,33 @@ def trace_late_replies(
     }
 
 
+def trace_robot_stalls(
+    trace: Path, robot_pid: int, ours: dict[int, str], period_ms: int, most: int = 20
+) -> dict:
+    """The robot emulator's own stalls in the kernel trace kept in ``trace``: each time its
+    thread was not switched in again within two send periods (it then skips ticks, and
+    the daemon hears nothing), the longest ``most`` of them told by :func:`attribute` as
+    for the loop (the robot sleeps on its own timer), with the robot as ``loop``."""
+    import gzip
+
+    needle = f"next_pid={robot_pid} "
+    with gzip.open(trace, "rt", errors="replace") as f:
+        switches = parse_trace(line for line in f if needle in line)
+    period = period_ms * 1_000_000
+    gaps = run_gaps(switches, robot_pid, 2 * period, steady=5)  # in its periodic loop
+    longest = sorted(gaps, key=lambda g: g[0] - g[1])[:most]
+    windows = [(begin + period, end) for begin, end in longest]
+    found, _ = attribute_file(trace, windows, robot_pid, ours)
+    stalls = []
+    detail: dict[str, int] = {}
+    for (begin, end), got in zip(longest, found, strict=True):
+        v = "robot" if got["verdict"] == "loop" else str(got["verdict"])
+        detail[v] = detail.get(v, 0) + 1
+        got.pop("lines", None)
+        stalls.append({"at_s": begin / 1e9, "not_run_ms": (end - begin) / 1e6, **got})
+    return {"count": len(gaps), "by_verdict": detail, "longest": stalls}
+
+
 def _time_in(states: list, name: str, end: float) -> float:
     """Seconds the robot's session spent in ``name`` (its state log: [t, state] changes)."""
     total = 0.0
@@ -341,6 +375,7 @@ def run(
         ours[emu.pid] = "robot emulator"
         traced = trace_late_replies(late, kept, int(d["loop_tid"]), ours, period_ms)
         traced["note"] = trace_note
+        traced["robot_stalls"] = trace_robot_stalls(kept, emu.pid, ours, period_ms)
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
@@ -475,13 +510,17 @@ def in_process(
         },
     )
     _, client_cpu = _cpus()
+    # before this process is pinned: the robot's CPU is read from this process's affinity,
+    # and a robot started after the pinning would share (and, FIFO 80, preempt) the
+    # daemon's CPU, as it did before this was found in a kernel trace
+    robot_command = _emulator_command(port, period_ms, seconds)
     affinity = os.sched_getaffinity(0)
     if client_cpu is not None:
         os.sched_setaffinity(0, {client_cpu})
     core = build_core(setup)
     drv = core.driver
     emu = subprocess.Popen(
-        _emulator_command(port, period_ms, seconds),
+        robot_command,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -558,6 +597,7 @@ def in_process(
         ours[emu.pid] = "robot emulator"
         traced = trace_late_replies(late, kept, me, ours, period_ms)
         traced["note"] = trace_note
+        traced["robot_stalls"] = trace_robot_stalls(kept, emu.pid, ours, period_ms)
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,

@@ -352,3 +352,60 @@ def test_a_loop_current_but_silent_inside_its_sleep_is_not_its_own_work() -> Non
     events = parse_trace(text)
     assert attribute(events, ns(10.0), ns(12.5), LOOP, asleep=True)["verdict"] == "hypervisor"
     assert attribute(events, ns(10.0), ns(12.5), LOOP)["verdict"] == "loop"
+
+
+def test_a_loop_switched_in_on_time_that_then_does_not_run_is_the_hypervisor() -> None:
+    # woken and switched in at the due time; nothing at all is recorded on its CPU for
+    # 2.2 ms while it should spin 0.2 ms to its deadline; a cycle of its own that long is
+    # told by the loop's own stamps (an overrun), not here
+    other = ("python", 7744)
+    text = "\n".join(
+        [
+            switch(1, 0.0, LOOPT, other),
+            line(1, 10.0, other, "local_timer_entry", "vector=236"),
+            wakeup(1, 10.002, other, 1),
+            line(1, 10.01, other, "local_timer_exit", "vector=236"),
+            switch(1, 10.012, other, LOOPT, prio=19),
+            line(1, 12.25, LOOPT, "local_timer_entry", "vector=236"),
+            line(1, 12.26, LOOPT, "local_timer_exit", "vector=236"),
+            switch(1, 13.0, LOOPT, other),
+        ]
+    )
+    got = attribute(parse_trace(text), ns(10.0), ns(12.4), LOOP)
+    assert got["verdict"] == "hypervisor"
+    assert got["after_switch_in"] == {"irq:local timer": 10.0, "loop": 140.0}
+
+
+def test_a_periodic_thread_that_did_not_run_for_a_while_is_found_and_told() -> None:
+    from coachd.daemon.kernel_trace import run_gaps
+
+    robot = ("python", 900)
+    other = ("python", 7744)
+    # the robot runs every 2 ms; then, switched in at 4 ms, its CPU records nothing for
+    # 100 ms (not even a tick): the virtual CPU was not running
+    text = "\n".join(
+        [
+            switch(1, 0.0, other, robot, prio=19),
+            switch(1, 0.1, robot, other),
+            switch(1, 2.0, other, robot, prio=19),
+            switch(1, 2.1, robot, other),
+            switch(1, 4.0, other, robot, prio=19),
+            line(1, 104.0, robot, "local_timer_entry", "vector=236"),
+            line(1, 104.01, robot, "local_timer_exit", "vector=236"),
+            switch(1, 104.1, robot, other),
+            switch(1, 106.0, other, robot, prio=19),
+            switch(1, 106.1, robot, other),
+            switch(1, 108.0, other, robot, prio=19),
+            switch(1, 108.1, robot, other),
+            switch(1, 110.0, other, robot, prio=19),
+            line(0, 111.0, ZENOH, "local_timer_entry", "vector=236"),
+        ]
+    )
+    events = parse_trace(text)
+    gaps = run_gaps(events, 900, 4_000_000)
+    assert gaps == [(ns(4.0), ns(106.0))]
+    # within its periodic run (regular periods before and after) or not: left out
+    assert run_gaps(events, 900, 4_000_000, steady=2) == [(ns(4.0), ns(106.0))]
+    assert run_gaps(events, 900, 4_000_000, steady=3) == []  # only 2 periods before it
+    got = attribute(events, gaps[0][0] + 2_000_000, gaps[0][1], 900)
+    assert got["verdict"] == "hypervisor"

@@ -90,6 +90,9 @@ IDLE_SILENCE_NS = 100_000  # a CPU past a due timer, or idle with a thread woken
 # the local timer's handler takes 18 µs p50, 37 µs p99, 114 µs at most on this VM when
 # nothing runs (10 s of trace, 5,434 interrupts): a longer silence inside one is not its work
 VECTOR_SILENCE_NS = 200_000
+# the loop back on its CPU spins to its deadline (loop.spin, 200 µs) after taking the GIL:
+# silent longer than this, it was not running
+SPIN_SILENCE_NS = 500_000
 
 _LINE = re.compile(
     r"^\s*(?P<comm>.*?)-(?P<pid>\d+)\s+(?:\(\s*[-\d]+\)\s+)?\[(?P<cpu>\d+)\]\s+"
@@ -307,7 +310,7 @@ def _timeline(
     end_ns: int,
     label: Callable[[int, str], str],
     timer_due: bool = False,
-    asleep: bool = False,
+    loop_quiet_ns: int | None = None,
 ) -> _Span:
     """What ran on ``cpu`` in [begin, end): per label (a task, or the interrupt it was
     inside), with the silences :func:`_paused` judges the hypervisor's taken out."""
@@ -322,7 +325,9 @@ def _timeline(
             return
         who = nest[-1] if nest else current
         gap = until - t
-        if _paused(gap, "idle" if asleep and who == "loop" else who, timer_due):
+        if (who == "loop" and loop_quiet_ns is not None and gap >= loop_quiet_ns) or _paused(
+            gap, who, timer_due
+        ):
             span.paused_ns += gap
         else:
             span.spent[who] = span.spent.get(who, 0) + gap
@@ -435,7 +440,8 @@ def attribute(
             return out
         # inside its sleep call throughout (the daemon saw it wake late), a silence while
         # the loop is current is not its work: nanosleep's path takes microseconds
-        span = _timeline(events, cpu, due_ns, ran_ns, label, asleep=asleep)
+        quiet = IDLE_SILENCE_NS if asleep else None
+        span = _timeline(events, cpu, due_ns, ran_ns, label, loop_quiet_ns=quiet)
         out.update(
             cpu=cpu,
             ran=_us(span.spent),
@@ -458,8 +464,13 @@ def attribute(
     # the timer fires on the CPU the loop slept on; the wake-up is recorded there
     timer_cpu = woken.cpu if woken is not None else run_cpu
     before = _timeline(events, timer_cpu, due_ns, max(due_ns, wake_ns), label, timer_due=timer)
-    after = _timeline(events, run_cpu, wake_ns, switch_ns, label)
-    longest = before if before.longest_ns >= after.longest_ns else after
+    # woken, not yet switched in: if the loop is current meanwhile (woken before its switch
+    # out had finished), it is in its sleep call, whose path takes microseconds
+    after = _timeline(events, run_cpu, wake_ns, switch_ns, label, loop_quiet_ns=IDLE_SILENCE_NS)
+    # running again: the sleep call returns, the GIL is taken, the spin ends at the deadline
+    # (``loop.spin`` after the due time): a longer silence of the loop is not its work
+    running = _timeline(events, run_cpu, switch_ns, ran_ns, label, loop_quiet_ns=SPIN_SILENCE_NS)
+    longest = max((before, after, running), key=lambda sp: sp.longest_ns)
     out.update(
         timer_cpu=timer_cpu,
         run_cpu=run_cpu,
@@ -468,11 +479,12 @@ def attribute(
         before_wakeup=_us(before.spent),
         before_wakeup_events=before.events,
         after_wakeup=_us(after.spent),
+        after_switch_in=_us(running.spent),
         switched_from=switched_from,
-        paused_us=(before.paused_ns + after.paused_ns) / 1e3,
+        paused_us=(before.paused_ns + after.paused_ns + running.paused_ns) / 1e3,
         silence_us=longest.longest_ns / 1e3,
         silence_during=longest.longest_label,
-        verdict=_verdict(late_ns, [before, after]),
+        verdict=_verdict(late_ns, [before, after, running]),
     )
     return out
 
@@ -649,3 +661,28 @@ def attribute_file(
     for got, lines in zip(out, shown, strict=True):
         got["lines"] = lines
     return out, span
+
+
+def run_gaps(
+    events: list[Event], pid: int, longer_than_ns: int, steady: int = 0
+) -> list[tuple[int, int]]:
+    """The spans between two consecutive switch-ins of task ``pid`` longer than
+    ``longer_than_ns``, as (first switch-in, next switch-in): when a periodic thread (the
+    robot emulator) did not run again in time. ``steady``: only where at least ``steady``
+    of the ``2 × steady`` intervals before, and the two after, are within
+    ``longer_than_ns`` (the thread was in its periodic loop, stalls cluster, and it went
+    on with it: not starting or ending)."""
+    tid = str(pid)
+    ins = [e.ts_ns for e in events if e.name == "sched_switch" and e.fields["next_pid"] == tid]
+    gaps: list[tuple[int, int]] = []
+    for k in range(1, len(ins)):
+        if ins[k] - ins[k - 1] <= longer_than_ns:
+            continue
+        if steady:
+            before = [ins[j] - ins[j - 1] for j in range(max(1, k - 2 * steady), k)]
+            after = [ins[j] - ins[j - 1] for j in (k + 1, k + 2) if j < len(ins)]
+            regular = sum(1 for v in before if v <= longer_than_ns)
+            if regular < steady or len(after) < 2 or max(after) > longer_than_ns:
+                continue
+        gaps.append((ins[k - 1], ins[k]))
+    return gaps
