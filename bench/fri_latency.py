@@ -376,6 +376,7 @@ def run(
         traced = trace_late_replies(late, kept, int(d["loop_tid"]), ours, period_ms)
         traced["note"] = trace_note
         traced["robot_stalls"] = trace_robot_stalls(kept, emu.pid, ours, period_ms)
+        traced["robot_pid"] = emu.pid
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,
@@ -598,6 +599,7 @@ def in_process(
         traced = trace_late_replies(late, kept, me, ours, period_ms)
         traced["note"] = trace_note
         traced["robot_stalls"] = trace_robot_stalls(kept, emu.pid, ours, period_ms)
+        traced["robot_pid"] = emu.pid
     return {
         "send_period_ms": period_ms,
         "commanding_s": seconds,

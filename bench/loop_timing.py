@@ -56,6 +56,9 @@ def steal_ms() -> float:
     return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
 
 
+EXCERPTS = 30  # misses per condition whose trace lines the results keep
+
+
 def attribute_misses(result: dict, trace: Path, note: str = "") -> None:
     """Each missed deadline of ``result`` told by the kernel trace kept in ``trace``: what
     ran on the loop's CPU from the pacing sleep's due end to the cycle's start (in place:
@@ -77,7 +80,9 @@ def attribute_misses(result: dict, trace: Path, note: str = "") -> None:
     found, span = attribute_file(trace, windows, loop_tid, ours, asleep=asleep)
     classes: dict[str, int] = {}
     detail: dict[str, int] = {}
-    for m, got in zip(misses, found, strict=True):
+    for k, (m, got) in enumerate(zip(misses, found, strict=True)):
+        if k >= EXCERPTS:  # the trace's lines for the first misses only (the JSON's size)
+            got.pop("lines", None)
         m["kernel_trace"] = got
         verdict = str(got["verdict"])
         classes[verdict_class(verdict)] = classes.get(verdict_class(verdict), 0) + 1
@@ -370,7 +375,11 @@ def main(argv: list[str] | None = None) -> int:
         "woken in time but waited for the GIL, stall = every stage of the cycle before "
         "slow at once (the CPU taken away "
         "mid-cycle), overrun = the cycle before ran long in one part (ours), slack_work = "
-        "planning in the slack ran past the deadline. Steal: CPU time the hypervisor gave to "
+        "planning in the slack ran past the deadline. 'kernel trace' (with --kernel-trace): "
+        "what held the loop's CPU from the pacing sleep's due end to the cycle's start, per "
+        "miss (coachd.daemon.kernel_trace.attribute: hypervisor = silence no guest code "
+        "explains for half the lateness or more; loop = our own work; else the kernel "
+        "thread, interrupt, softirq, thread of ours or other process that held it). Steal: CPU time the hypervisor gave to "
         "other guests during the run (/proc/stat, both CPUs). Load avg: the 1-minute load "
         "average before the run (a shared machine).\n\n"
     )

@@ -2,6 +2,11 @@
 
 from __future__ import annotations
 
+import os
+import threading
+
+import pytest
+
 from coachd.daemon.kernel_trace import (
     attribute,
     parse_trace,
@@ -409,3 +414,31 @@ def test_a_periodic_thread_that_did_not_run_for_a_while_is_found_and_told() -> N
     assert run_gaps(events, 900, 4_000_000, steady=3) == []  # only 2 periods before it
     got = attribute(events, gaps[0][0] + 2_000_000, gaps[0][1], 900)
     assert got["verdict"] == "hypervisor"
+
+
+@pytest.mark.skipif((os.cpu_count() or 1) < 2, reason="needs two CPUs")
+def test_the_loop_gets_its_cpu_and_the_other_threads_the_rest_until_restored() -> None:
+    from coachd.daemon.realtime import CpuIsolation
+
+    before = os.sched_getaffinity(0)
+    started, done = threading.Event(), threading.Event()
+
+    def helper() -> None:  # another thread of the process, as the planner's
+        started.set()
+        done.wait(10)
+
+    t = threading.Thread(target=helper)
+    t.start()
+    started.wait(10)
+    iso = CpuIsolation()
+    try:
+        notes = iso.isolate(1, system=False)
+        assert os.sched_getaffinity(0) == {1}
+        assert 1 not in os.sched_getaffinity(t.native_id)
+        assert "loop thread pinned to CPU 1" in notes[0]
+    finally:
+        iso.restore()
+        done.set()
+        t.join()
+    assert os.sched_getaffinity(0) == before
+    assert "needs one of CPUs" in CpuIsolation().isolate(64, system=False)[0]

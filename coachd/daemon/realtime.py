@@ -220,9 +220,12 @@ class CpuIsolation:
         self._workqueue: str | None = None
         self._kthreads: dict[int, set[int]] = {}
         self._cpu: int | None = None
+        self._loop_affinity: set[int] | None = None  # the loop thread's, before
 
-    def isolate(self, cpu: int) -> list[str]:
-        """Pin and move (call from the loop thread); returns what happened, one line each."""
+    def isolate(self, cpu: int, system: bool = True) -> list[str]:
+        """Pin and move (call from the loop thread); returns what happened, one line each.
+        ``system=False``: only this process's threads (the interrupts, work queues and
+        kernel threads stay where they are)."""
         cpus = set(range(os.cpu_count() or 1))
         if cpu not in cpus or len(cpus) < 2:
             return [f"loop.isolate_cpu {cpu}: needs one of CPUs {sorted(cpus)} and another"]
@@ -236,9 +239,17 @@ class CpuIsolation:
                 with contextlib.suppress(OSError):
                     os.sched_setaffinity(int(tid), others)
                     moved += 1
+        self._loop_affinity = os.sched_getaffinity(0)
         os.sched_setaffinity(0, {cpu})
         self._cpu = cpu
         notes.append(f"loop thread pinned to CPU {cpu}; {moved} other threads to CPU {others_list}")
+        if system:
+            notes.append(self._move_system(others, others_list))
+        for note in notes:
+            log.info(note)
+        return notes
+
+    def _move_system(self, others: set[int], others_list: str) -> str:
         irqs, refused = 0, 0
         with contextlib.suppress(OSError):
             for name in os.listdir(self.IRQ_ROOT):
@@ -275,13 +286,10 @@ class CpuIsolation:
                 continue  # a per-CPU kernel thread: it stays
             self._kthreads[pid] = before_set
             kthreads += 1
-        notes.append(
+        return (
             f"{irqs} interrupts moved to CPU {others_list} ({refused} not movable), {wq}, "
             f"{kthreads} kernel threads moved (restored at exit)"
         )
-        for note in notes:
-            log.info(note)
-        return notes
 
     def restore(self) -> None:
         for path, before in self._irqs.items():
@@ -296,9 +304,9 @@ class CpuIsolation:
             with contextlib.suppress(OSError):
                 os.sched_setaffinity(pid, before)
         self._kthreads.clear()
-        if self._cpu is not None:
+        if self._cpu is not None and self._loop_affinity is not None:
             with contextlib.suppress(OSError):
-                os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+                os.sched_setaffinity(0, self._loop_affinity)
             self._cpu = None
 
 
