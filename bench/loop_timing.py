@@ -380,8 +380,8 @@ def main(argv: list[str] | None = None) -> int:
         "miss (coachd.daemon.kernel_trace.attribute: hypervisor = silence no guest code "
         "explains for half the lateness or more; loop = our own work; else the kernel "
         "thread, interrupt, softirq, thread of ours or other process that held it). Steal: "
-        "CPU time the hypervisor gave to other guests during the run (/proc/stat, both CPUs). Load avg: the 1-minute load "
-        "average before the run (a shared machine).\n\n"
+        "CPU time the hypervisor gave to other guests during the run (/proc/stat, both "
+        "CPUs). Load avg: the 1-minute load average before the run (a shared machine).\n\n"
     )
     (args.out / "table.md").write_text(header + table(rows) + "\n")
     print(header + table(rows))
