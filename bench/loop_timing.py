@@ -2,6 +2,7 @@
 
     uv run python bench/loop_timing.py              # 60 s per condition
     uv run python bench/loop_timing.py --seconds 5  # a quick look
+    uv run python bench/loop_timing.py --kernel-trace --set loop.isolate_cpu=1  # see below
 
 Each condition runs ``coachd.daemon.main.run_daemon`` in a fresh process
 (the real daemon path: MuJoCo driver, executor, Ruckig, gate, paced loop),
@@ -14,6 +15,11 @@ Ruckig, gate and clamp) and the pure-Python reference (``reference``), one
 right after the other. "Own work" is each cycle's work minus its driver
 write (for MuJoCo the physics step, which a real robot does not cost the
 loop), per cycle. Writes ``bench/results/loop/results.json`` and ``table.md``.
+
+``--kernel-trace`` (root) records the kernel's scheduling trace around each
+condition and names, per missed deadline, what held the loop's CPU
+(``coachd.daemon.kernel_trace``); ``--set KEY=VALUE`` passes a profile override
+to every daemon (``loop.isolate_cpu=1``: the loop on a CPU of its own).
 """
 
 from __future__ import annotations
