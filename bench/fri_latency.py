@@ -3,6 +3,7 @@
     uv run python bench/fri_latency.py              # 60 s of commanding at 5, 2 and 1 ms
     uv run python bench/fri_latency.py --seconds 600 --periods 5   # a 10-minute session
     uv run python bench/fri_latency.py --in-process   # receive→reply inside the client
+    uv run python bench/fri_latency.py --seconds 600 --periods 2 --kernel-trace --isolate
 
 Starts ``coachd emulate fri`` (the robot side, the clock) and ``coachd daemon
 --profile iiwa-fri`` (exactly as on the robot: it listens on 30200) as two
@@ -36,7 +37,10 @@ hypervisor), the GIL, its cycle; the robot reports each reply it got a send
 period or more after sending (by sequence and time); a sampler reads each
 CPU's steal time (``/proc/stat``, in 10 ms ticks) meanwhile. Both modes join
 the three for the slowest late replies (``late_replies``, and the table's
-"slowest late reply" column).
+"slowest late reply" column). With ``--kernel-trace`` (root) the kernel's
+scheduling trace tells each of them, and each stall of the robot emulator
+itself, by what held the CPU (``coachd.daemon.kernel_trace``); ``--isolate``
+gives the daemon's loop a CPU of its own (``loop.isolate_cpu``).
 """
 
 from __future__ import annotations
