@@ -2,6 +2,7 @@
 
     uv run python bench/loop_timing.py              # 60 s per condition
     uv run python bench/loop_timing.py --seconds 5  # a quick look
+    uv run python bench/loop_timing.py --kernel-trace --set loop.isolate_cpu=1  # see below
 
 Each condition runs ``coachd.daemon.main.run_daemon`` in a fresh process
 (the real daemon path: MuJoCo driver, executor, Ruckig, gate, paced loop),
@@ -14,6 +15,11 @@ Ruckig, gate and clamp) and the pure-Python reference (``reference``), one
 right after the other. "Own work" is each cycle's work minus its driver
 write (for MuJoCo the physics step, which a real robot does not cost the
 loop), per cycle. Writes ``bench/results/loop/results.json`` and ``table.md``.
+
+``--kernel-trace`` (root) records the kernel's scheduling trace around each
+condition and names, per missed deadline, what held the loop's CPU
+(``coachd.daemon.kernel_trace``); ``--set KEY=VALUE`` passes a profile override
+to every daemon (``loop.isolate_cpu=1``: the loop on a CPU of its own).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import sys
 import time
 from pathlib import Path
 
+from coachd.daemon.kernel_trace import KernelTrace, attribute_file, verdict_class
 from coachd.launch.processes import standalone_daemon
 
 OUT = Path(__file__).resolve().parent / "results" / "loop"
@@ -55,8 +62,61 @@ def steal_ms() -> float:
     return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
 
 
+EXCERPTS = 30  # misses per condition whose trace lines the results keep
+
+
+def attribute_misses(result: dict, trace: Path, note: str = "") -> None:
+    """Each missed deadline of ``result`` told by the kernel trace kept in ``trace``: what
+    ran on the loop's CPU from the pacing sleep's due end to the cycle's start (in place:
+    ``timing.misses[i].kernel_trace`` with a trace excerpt, ``timing.miss_trace`` counts by
+    class, ``timing.miss_trace_detail`` by verdict)."""
+    timing = result["timing"]
+    misses = timing.get("misses", [])
+    loop_tid = int(result["loop_tid"])
+    ours = {int(k): v for k, v in result.get("threads", {}).items() if int(k) != loop_tid}
+    spin_ns = round(float(result.get("spin_s", 200e-6)) * 1e9)
+    windows = []
+    for m in misses:
+        start = int(m["start_ns"])
+        deadline = start - round(float(m["lateness_us"]) * 1e3)
+        windows.append((deadline - spin_ns, start))  # from the pacing sleep's due end
+    # woken half a period late or more: inside the sleep call throughout the window
+    half_us = 0.5e6 / float(result["rate_hz"])
+    asleep = [float(m["woken_late_us"]) >= half_us for m in misses]
+    found, span = attribute_file(trace, windows, loop_tid, ours, asleep=asleep)
+    classes: dict[str, int] = {}
+    detail: dict[str, int] = {}
+    for k, (m, got) in enumerate(zip(misses, found, strict=True)):
+        if k >= EXCERPTS:  # the trace's lines for the first misses only (the JSON's size)
+            got.pop("lines", None)
+        m["kernel_trace"] = got
+        verdict = str(got["verdict"])
+        classes[verdict_class(verdict)] = classes.get(verdict_class(verdict), 0) + 1
+        detail[verdict] = detail.get(verdict, 0) + 1
+    timing["miss_trace"] = classes
+    timing["miss_trace_detail"] = detail
+    result["kernel_trace"] = {
+        "note": note,
+        "span_s": None if span is None else [span[0] / 1e9, span[1] / 1e9],
+        "kept": str(trace),
+    }
+
+
+def trace_path(out: Path, profile: str, rate: int, load: bool, fifo: bool, kernel: str) -> Path:
+    sched = "fifo" if fifo else "other"
+    return out / "traces" / f"{profile}_{rate}_{'hogs' if load else 'idle'}_{sched}_{kernel}.txt.gz"
+
+
 def run_condition(
-    profile: str, rate: int, load: bool, fifo: bool, seconds: float, kernel: str = "compiled"
+    profile: str,
+    rate: int,
+    load: bool,
+    fifo: bool,
+    seconds: float,
+    kernel: str = "compiled",
+    trace: bool = False,
+    extra: tuple[str, ...] = (),
+    keep_trace: Path | None = None,
 ) -> dict:
     load_before = os.getloadavg()  # other work on the machine (a shared one: say so)
     steal_before = steal_ms()
@@ -76,19 +136,29 @@ def run_condition(
         str(seconds),
         "--set",
         f"loop.kernel={kernel}",
+        *extra,
     )
     if fifo:
         cmd += ["--realtime-priority", "80", "--lock-memory"]
     else:  # a daemon started by hand runs SCHED_FIFO 50 unless told 0
         cmd += ["--realtime-priority", "0"]
+    tracer = KernelTrace(f"coachd_loop_{os.getpid()}") if trace else None
+    note = tracer.start() if tracer is not None else ""
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=seconds + 60)
+        if tracer is not None and keep_trace is not None:
+            tracer.stop(keep_trace)
     finally:
+        if tracer is not None:
+            tracer.close()
         for h in hogs:
             h.kill()
             h.wait()
     text = proc.stdout
     result = json.loads(text[text.index("{") :])
+    if tracer is not None and keep_trace is not None:  # (kept, not committed: tens of MB)
+        attribute_misses(result, keep_trace, note)
+    result["extra_args"] = list(extra)
     result.update(load=load, fifo_requested=fifo, loadavg_before=load_before, kernel=kernel)
     result["loadavg_after"] = os.getloadavg()
     result["steal_ms"] = steal_ms() - steal_before  # the hypervisor's, during the run
@@ -173,6 +243,11 @@ def table(rows: list[dict]) -> str:
         )
         end = "ran to time" if r["fault"] is None else f"FAULT: {r['fault']}"
         causes = ", ".join(f"{k} {v}" for k, v in t.get("miss_causes", {}).items() if v) or "–"
+        traced = t.get("miss_trace")
+        if traced is not None:
+            causes += "; kernel trace: " + (
+                ", ".join(f"{k} {v}" for k, v in sorted(t["miss_trace_detail"].items())) or "–"
+            )
         chance = t.get("steal_chance", float("nan"))
         if chance == chance:  # not NaN: some misses were the hypervisor's
             causes += f" (chance {100 * chance:.1f} %)"
@@ -208,17 +283,37 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--profiles", nargs="+", default=None, help="only these profiles' conditions")
     ap.add_argument(
-        "--render", action="store_true", help="re-render table.md from the results.json there"
+        "--render",
+        action="store_true",
+        help="re-render table.md from the results.json there (with --kernel-trace: attribute "
+        "its misses again from the traces it kept)",
     )
     ap.add_argument(
         "--in-process",
         action="store_true",
         help="only the in-process part: the numeric call alone and a policy swap, per kernel",
     )
+    ap.add_argument(
+        "--kernel-trace",
+        action="store_true",
+        help="record the kernel's scheduling trace (tracefs, root) and name what ran on the "
+        "loop's CPU in each missed deadline",
+    )
+    ap.add_argument("--rates", nargs="+", type=int, default=None, help="only these loop rates (Hz)")
+    ap.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a profile override for every condition's daemon (e.g. loop.isolate_cpu=1)",
+    )
+    ap.add_argument("--skip-in-process", action="store_true", help="only the daemon conditions")
     args = ap.parse_args(argv)
     from tqdm import tqdm
 
-    if args.in_process or not args.render:
+    ap_skip = args.skip_in_process
+    if args.in_process or not (args.render or ap_skip):
         micro = in_process()
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "in_process.json").write_text(json.dumps(micro, indent=1))
@@ -228,16 +323,37 @@ def main(argv: list[str] | None = None) -> int:
     if args.render:
         doc = json.loads((args.out / "results.json").read_text())
         rows, args.seconds = doc["conditions"], doc["seconds_per_condition"]
+        if args.kernel_trace:  # attribute the misses again from the traces kept there
+            for r in rows:
+                if r.get("kernel_trace"):
+                    attribute_misses(r, Path(r["kernel_trace"]["kept"]), r["kernel_trace"]["note"])
+            (args.out / "results.json").write_text(json.dumps(doc, indent=1))
     else:
         rows = []
         runs = [
             (c, k)
             for c in CONDITIONS
-            if args.profiles is None or c[0] in args.profiles
+            if (args.profiles is None or c[0] in args.profiles)
+            and (args.rates is None or c[1] in args.rates)
             for k in args.kernels
         ]
         for (profile, rate, load, fifo), kernel in tqdm(runs, desc="loop timing", unit="run"):
-            rows.append(run_condition(profile, rate, load, fifo, args.seconds, kernel))
+            extra = tuple(a for o in args.overrides for a in ("--set", o))
+            rows.append(
+                run_condition(
+                    profile,
+                    rate,
+                    load,
+                    fifo,
+                    args.seconds,
+                    kernel,
+                    args.kernel_trace,
+                    extra,
+                    keep_trace=trace_path(args.out, profile, rate, load, fifo, kernel)
+                    if args.kernel_trace
+                    else None,
+                )
+            )
         doc = {
             "benchmark": "loop_timing",
             "seconds_per_condition": args.seconds,
@@ -265,9 +381,13 @@ def main(argv: list[str] | None = None) -> int:
         "woken in time but waited for the GIL, stall = every stage of the cycle before "
         "slow at once (the CPU taken away "
         "mid-cycle), overrun = the cycle before ran long in one part (ours), slack_work = "
-        "planning in the slack ran past the deadline. Steal: CPU time the hypervisor gave to "
-        "other guests during the run (/proc/stat, both CPUs). Load avg: the 1-minute load "
-        "average before the run (a shared machine).\n\n"
+        "planning in the slack ran past the deadline. 'kernel trace' (with --kernel-trace): "
+        "what held the loop's CPU from the pacing sleep's due end to the cycle's start, per "
+        "miss (coachd.daemon.kernel_trace.attribute: hypervisor = silence no guest code "
+        "explains for half the lateness or more; loop = our own work; else the kernel "
+        "thread, interrupt, softirq, thread of ours or other process that held it). Steal: "
+        "CPU time the hypervisor gave to other guests during the run (/proc/stat, both "
+        "CPUs). Load avg: the 1-minute load average before the run (a shared machine).\n\n"
     )
     (args.out / "table.md").write_text(header + table(rows) + "\n")
     print(header + table(rows))
