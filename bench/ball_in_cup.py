@@ -124,6 +124,9 @@ def run_job(c: Condition, seed: int) -> dict[str, object]:
         "policy_caught": run.policy_caught.astype(int).tolist(),
         "policy_first_catch": run.policy_first_catch(),
         "policy_reliable_from": run.policy_reliable_from(),
+        # plans and corrections the daemon's preview refused (never executed)
+        "refused_plans": run.refused_plans.astype(int).tolist(),
+        "refused_corrections": run.refused_corrections.astype(int).tolist(),
         "initial_cost": run.initial_cost,
         "final_cost": run.final_cost,
         "final_caught": run.final_caught,
@@ -215,6 +218,12 @@ def summarise(conds: list[Condition], results: list[dict]) -> dict:
             "corrections_first_10": float(presses[:, :10].mean()),
             "max_velocity_use": float(np.max([r["velocity_use"] for r in runs])),
             "max_tracking_rad": float(np.max([r["tracking"] for r in runs])),
+            # runs from before the daemon's preview was applied have no refusals recorded
+            "refused_plans_total": int(sum(sum(r.get("refused_plans", [])) for r in runs)),
+            "refused_corrections_total": int(
+                sum(sum(r.get("refused_corrections", [])) for r in runs)
+            ),
+            "daemon_limits": all("refused_plans" in r for r in runs),
             "wall_time_s_total": float(sum(r["wall_time_s"] for r in runs)),
         }
     return summary

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import msgpack
@@ -450,3 +451,54 @@ def test_the_daemon_simulates_the_toy_and_its_tracker_holding_the_cup_upright() 
     _, out = task.cost_from_frames(frames, start, task.primitive().n_samples)
     assert out.peak_height > 0.0 and out.term == "rim_crossing"  # tossed above the rim
     assert mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TENDON, "string") >= 0
+
+
+def _too_fast(weights: np.ndarray) -> np.ndarray:
+    """The demonstration with a 30 cm sideways jerk of the rim: over A1's speed limit."""
+    w = weights.copy()
+    w[1, 10:14] += 0.3
+    return w
+
+
+def test_the_benchmark_refuses_a_policy_over_the_limits_as_the_daemon_does() -> None:
+    """The benchmark's preview and the sim-ball-in-cup daemon's own core give one answer."""
+    from coachd.config.loader import resolve
+    from coachd.daemon.setup import build_core, sim_setup
+    from coachd.learning.ball_in_cup import start_policy
+    from coachd.learning.ball_in_cup_preview import DaemonPreview
+
+    task = BallInCupTask()
+    demo = start_policy(task, "demo", 0).weights
+    core = build_core(sim_setup(resolve("sim-ball-in-cup"), pace=False))
+    preview = DaemonPreview(task.cup)
+    try:
+        core.start()
+        for version, weights in enumerate((demo, _too_fast(demo)), start=1):
+            core.submit_policy(weights, version)
+            on_daemon = core.executor.planner.outcomes[-1]
+            in_benchmark = preview.plan(weights)
+            assert on_daemon.version == version
+            assert (in_benchmark is None) == on_daemon.accepted
+            if not on_daemon.accepted:
+                assert in_benchmark == on_daemon.reason
+                assert "rad/s" in in_benchmark and "limit" in in_benchmark
+    finally:
+        core.close()
+    assert on_daemon is not None and not on_daemon.accepted  # the jerk was refused
+
+
+def test_a_refused_plan_never_runs_in_the_benchmark_and_is_planned_anew() -> None:
+    """Exploration wide enough to ask for more than the joint speed limits: without the
+    daemon's preview the motion filter clips it and the roll-out runs; with it, the plan
+    is refused, planned anew as the learner process does, and what runs is within limits."""
+    from coachd.learning.ball_in_cup import ball_in_cup_settings
+
+    task = BallInCupTask()
+    wide = dataclasses.replace(ball_in_cup_settings(4), exploration_std=0.05)
+    kwargs = dict(method="ps", start="demo", n_rollouts=3, seed=0, settings=wide)
+    clipped = run_ball_in_cup(task, daemon_limits=False, **kwargs)
+    checked = run_ball_in_cup(task, **kwargs)
+    assert clipped.velocity_use.max() > 1.2  # asked beyond the limits, clipped, and run
+    assert clipped.refused_plans.sum() == 0
+    assert checked.refused_plans.sum() > 0  # refused, then planned anew
+    assert checked.velocity_use.max() < 1.1  # the 50 Hz preview; between samples a little more

@@ -20,6 +20,8 @@ from numpy.typing import NDArray
 
 from coachd.bus.messages import Observation
 from coachd.errors import ParameterError
+from coachd.learner.service import MAX_REJECTIONS
+from coachd.learning.ball_in_cup_preview import DaemonPreview
 from coachd.learning.coach import AdviceOutcome, CartesianUpdate, Coach, CoachConfig
 from coachd.learning.experiment import LearnerSettings, make_updater
 from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, RolloutPlan
@@ -98,6 +100,7 @@ class BallRollout(RolloutResult):
     outcome: Outcome
     path: BallPath
     limits: LimitUse
+    refused_corrections: int = 0  # corrections the daemon's preview refused (not executed)
 
 
 def execute_ball_rollout(
@@ -108,8 +111,15 @@ def execute_ball_rollout(
     teacher: BallInCupSpectator | None = None,
     coach: Coach | None = None,
     episode: int = 0,
+    preview: DaemonPreview | None = None,
 ) -> BallRollout:
-    """One roll-out: step the policy and the physics together; the person watches and presses."""
+    """One roll-out: step the policy and the physics together; the person watches and presses.
+
+    ``preview``: the daemon's planner, which accepted ``plan`` already; a guided roll-out's
+    correction is planned by it too, and one it refuses is not executed — the daemon plays
+    on the newest version it accepted, and the learner falls back to it (as
+    :meth:`coachd.learner.service.LearnerService._on_ack` on an ``unsafe`` refusal).
+    """
     n, dt = primitive.n_samples, primitive.dt
     guided = plan.mode == RolloutMode.COACH and coach is not None
     w = plan.weights.copy()
@@ -127,9 +137,12 @@ def execute_ball_rollout(
     # a PS roll-out's corrections (as rollout.execute_rollout): credited and applied to the
     # weights it ran, never to its movement — the next, guided roll-out starts from them
     after = np.zeros_like(w)
+    refused = 0
+    sample = 0  # the policy sample executing (a correction keeps the samples up to it)
+    moving = True  # after the movement a correction no longer reaches the daemon's plan
 
     def take(t: float) -> None:
-        nonlocal w, after
+        nonlocal w, after, refused
         if teacher is None:
             return
         touching = bool(sim.hits) and sim.hits[-1] > t - dt
@@ -142,12 +155,17 @@ def execute_ball_rollout(
                 continue
             updates.append(outcome)
             if guided:
-                w = w + outcome.delta_w
+                corrected = w + outcome.delta_w
+                if preview is not None and moving and preview.correct(corrected, sample):
+                    refused += 1  # the daemon refused it: the movement plays on unchanged
+                    continue
+                w = corrected
             else:
                 after = after + outcome.delta_w
 
     for i in range(n):
         t = primitive.times[i]
+        sample = i
         w_steps[i] = w
         x = stepper.step(w)
         sim.step_to(x, stepper.velocity)
@@ -158,6 +176,7 @@ def execute_ball_rollout(
     # still in flight arrive (and are credited to the movement's last samples, if any
     # is within the credit window)
     t = primitive.times[-1]
+    moving = False
     for _ in range(round(task.settle / dt)):
         sim.hold(dt)
         t += dt
@@ -176,6 +195,7 @@ def execute_ball_rollout(
         outcome=out,
         path=path,
         limits=dataclasses.replace(sim.limits),
+        refused_corrections=refused,
     )
 
 
@@ -195,6 +215,10 @@ class BallInCupRun:
     # (COACH) — executed without exploration or advice: what a lab would keep if it stopped
     policy_cost: FloatArray
     policy_caught: NDArray[np.bool_]
+    # plans the daemon's preview refused before this roll-out ran (planned anew), and
+    # corrections of it refused (the movement went on with the last accepted weights)
+    refused_plans: FloatArray
+    refused_corrections: FloatArray
     initial_cost: float  # the starting policy, noise-free
     final_cost: float  # the final mean policy, noise-free
     final_caught: bool
@@ -250,8 +274,19 @@ def run_ball_in_cup(
     seed: int,
     settings: LearnerSettings | None = None,
     teacher_config: SpectatorConfig | None = None,
+    daemon_limits: bool = True,
 ) -> BallInCupRun:
-    """PS alone, COACH alone (every roll-out corrected, weights carried), or the hybrid."""
+    """PS alone, COACH alone (every roll-out corrected, weights carried), or the hybrid.
+
+    ``daemon_limits``: every plan and every guided correction goes through the daemon's
+    planner and preview first (:class:`DaemonPreview`, profile ``sim-ball-in-cup``); a
+    refused plan is not executed and is handled as the learner process handles the
+    daemon's refusal (:meth:`coachd.learner.service.LearnerService._on_ack`): a refused
+    guided plan drops its carried corrections (the hybrid continues from w^[k], COACH alone
+    from the last accepted weights), the roll-out is planned anew, and after
+    ``MAX_REJECTIONS`` refusals in a row the noise-free mean runs. False: the task's own
+    motion filter clips what exceeds the limits (the runs before this check existed).
+    """
     if method not in ("ps", "hybrid", "coach"):
         raise ParameterError(f"unknown method {method!r}; use 'ps', 'hybrid' or 'coach'")
     settings = settings or ball_in_cup_settings(n_rollouts)
@@ -292,8 +327,10 @@ def run_ball_in_cup(
         else None
     )
     teacher = spectator_for(task, seed, teacher_config) if advised else None
+    preview = DaemonPreview(task.cup) if daemon_limits else None
     t0 = time.perf_counter()
     weights = primitive.weights
+    accepted_carry = weights.copy()  # COACH alone: the last weights the daemon accepted
     initial = policy_outcome(weights)
     records: dict[str, list[float]] = {
         k: []
@@ -308,15 +345,39 @@ def run_ball_in_cup(
             "track",
             "policy_cost",
             "policy_caught",
+            "refused_plans",
+            "refused_corrections",
         )
     }
     for m in range(n_rollouts):
+        refusals = 0
+        while True:  # as the learner process plans a roll-out until the daemon accepts one
+            if refusals >= MAX_REJECTIONS:  # the learner's fall-back: the noise-free mean
+                if method == "coach":
+                    plan = RolloutPlan(m, RolloutMode.COACH, accepted_carry)
+                else:
+                    plan = RolloutPlan(m, RolloutMode.POLICY_SEARCH, learner.mean_weights)
+            elif method == "coach":
+                plan = RolloutPlan(m, RolloutMode.COACH, weights)
+            else:
+                plan = learner.plan(rng)
+            if preview is None or preview.plan(plan.weights) is None:
+                break
+            refusals += 1
+            if refusals > MAX_REJECTIONS:
+                raise ParameterError(
+                    f"roll-out {m + 1}: the daemon refuses even the fall-back policy; "
+                    "the learner would wait for a person"
+                )
+            if plan.mode is RolloutMode.COACH:  # its carried corrections are unsafe
+                if method == "coach":
+                    weights = accepted_carry
+                else:
+                    learner.drop_carry()
         if method == "coach":
-            plan = RolloutPlan(m, RolloutMode.COACH, weights)
-        else:
-            plan = learner.plan(rng)
+            accepted_carry = plan.weights.copy()
         result = execute_ball_rollout(
-            primitive, task, plan, teacher=teacher, coach=coach, episode=m
+            primitive, task, plan, teacher=teacher, coach=coach, episode=m, preview=preview
         )
         if method == "coach":
             weights = result.final_weights
@@ -337,6 +398,8 @@ def run_ball_in_cup(
             ("track", result.limits.tracking),
             ("policy_cost", p.cost),
             ("policy_caught", p.caught),
+            ("refused_plans", refusals),
+            ("refused_corrections", result.refused_corrections),
         ):
             records[key].append(float(value))
     final = policy_outcome(weights)
@@ -351,6 +414,8 @@ def run_ball_in_cup(
         np.array(records["track"]),
         np.array(records["policy_cost"]),
         np.array(records["policy_caught"], dtype=bool),
+        np.array(records["refused_plans"]),
+        np.array(records["refused_corrections"]),
         initial.cost,
         final.cost,
         bool(final.caught),
