@@ -85,13 +85,15 @@ def test_pibb_adapts_its_covariance():
     assert cov[0, 0] < 0.1 * cov[1, 1]
 
 
-def _adapting_pi2(n_basis=4):
+def _adapting_pi2(n_basis=4, adapt_from="explored"):
     from coachd.learning.primitive import ParameterLayout
 
     layout = ParameterLayout(("a", "b"), n_basis)
     feats = np.eye(n_basis)[np.linspace(0, n_basis - 1, 11).round().astype(int)]
     noise = NoiseSchedule(1.0, anneal_updates=10)
-    return PI2(layout, feats, np.zeros(2 * n_basis), noise, adapt_exploration=True)
+    return PI2(
+        layout, feats, np.zeros(2 * n_basis), noise, adapt_exploration=True, adapt_from=adapt_from
+    )
 
 
 def _run(pi2, cost, updates, rng):
@@ -127,3 +129,18 @@ def test_pi2_exploration_adapts_from_noise_explored_rollouts_only():
     plain = Sample(np.zeros((n, 8)), np.r_[np.zeros(n - 1), 0.0])
     pi2.update([*guided, plain])  # one PS roll-out: nothing to adapt from
     np.testing.assert_array_equal(pi2.exploration_std(), before)
+
+
+def test_pi2_exploration_adapts_from_guided_rollouts_too_when_asked():
+    """adapt_from="all" (ball-in-a-cup's hybrid): the guided samples, here the best ones
+    and near the mean, narrow the exploration; by default they are left out."""
+    n = _adapting_pi2().features.shape[0]
+    guided = [Sample(np.full((n, 8), 0.1), np.r_[np.zeros(n - 1), -i], guided=True) for i in (1, 2)]
+    plain = [Sample(np.full((n, 8), 2.0 * s), np.r_[np.zeros(n - 1), 1.0]) for s in (-1, 1)]
+    default, everything = _adapting_pi2(), _adapting_pi2(adapt_from="all")
+    for pi2 in (default, everything):
+        pi2.update([*guided, *plain])
+    assert np.all(everything.exploration_std() < 0.8)  # ½·1 + ½·(~0.1)² per weight
+    assert np.all(default.exploration_std() > 1.2)  # from the two wide PS samples only
+    with pytest.raises(ParameterError, match="adapt_from"):
+        _adapting_pi2(adapt_from="guided")

@@ -31,7 +31,7 @@ from coachd.learning.experiment import LearnerSettings, viapoint_coach
 from coachd.learning.hybrid import HybridConfig
 from coachd.learning.primitive import LinearPrimitive
 from coachd.learning.tasks.arm import ArmTask
-from coachd.learning.tasks.ball_in_cup import GAIN_REFERENCE, BallInCupTask
+from coachd.learning.tasks.ball_in_cup import ADAPT_FROM, GAIN_REFERENCE, BallInCupTask
 from coachd.learning.tasks.ball_in_cup_teacher import BallInCupSpectator, SpectatorConfig
 from coachd.learning.tasks.base import Task
 from coachd.learning.tasks.terms import CostTerm, Effort, Smoothness
@@ -215,7 +215,12 @@ def _ball_in_cup_setup(
         raise ParameterError(f"profile {loaded.name!r}: ball-in-a-cup has no first policy")
     prim = policy
     # the hybrid judges corrections against PS's own gains: eq. 9-10's cost has no natural zero
-    settings = replace(settings, hybrid=replace(settings.hybrid, gain_reference=GAIN_REFERENCE))
+    # and PI²-CMA adapts from the guided roll-outs too (ADAPT_FROM), as in the benchmark
+    settings = replace(
+        settings,
+        adapt_from=ADAPT_FROM,
+        hybrid=replace(settings.hybrid, gain_reference=GAIN_REFERENCE),
+    )
 
     def coach() -> Coach:
         update = CartesianUpdate(prim.weight_scale)

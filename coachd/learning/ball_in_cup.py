@@ -28,6 +28,7 @@ from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, Rol
 from coachd.learning.promp import ProMP
 from coachd.learning.rollout import RolloutResult
 from coachd.learning.tasks.ball_in_cup import (
+    ADAPT_FROM,
     BALL_BODY,
     GAIN_REFERENCE,
     RIM_BODY,
@@ -76,7 +77,8 @@ def ball_in_cup_settings(planned_rollouts: int | None = None) -> LearnerSettings
     the roll-outs (:data:`EXPLORATION`; with ``exploration="anneal"`` it
     decays linearly to 10 % over the run, Schaal's PI² schedule, so
     ``planned_rollouts`` sets its length; without it over 100 updates). The
-    hybrid judges corrections against PS's own gains (:data:`GAIN_REFERENCE`). COACH's
+    hybrid judges corrections against PS's own gains (:data:`GAIN_REFERENCE`), and its
+    exploration adapts from its guided roll-outs too (:data:`ADAPT_FROM`). COACH's
     e = 5 cm, about the big cup's radius — a press moves the cup by up to a
     cup's size. The credit window is the person's response delay (paper
     §3.2.4: "the probability that characterizes the human response delay"):
@@ -88,6 +90,7 @@ def ball_in_cup_settings(planned_rollouts: int | None = None) -> LearnerSettings
         exploration_std=EXPLORATION_STD,
         anneal_updates=anneal,
         exploration=EXPLORATION,
+        adapt_from=ADAPT_FROM,
         hybrid=HybridConfig(gain_reference=GAIN_REFERENCE),
         coach=CoachConfig(error_magnitude=0.05, delay_min=0.35, delay_max=0.50),
     )

@@ -41,6 +41,9 @@ class LearnerSettings:
     # PI²'s exploration: "anneal" — Schaal's schedule over anneal_updates; "adapt" — the
     # reward-weighted step size of the samples (PI²-CMA per dimension, see PI2)
     exploration: Literal["anneal", "adapt"] = "anneal"
+    # what "adapt" adapts from: the noise-explored samples, or all, human-guided ones
+    # included (PI2.adapt_from; ball-in-a-cup's hybrid)
+    adapt_from: Literal["explored", "all"] = "explored"
     eliteness: float = 10.0
     hybrid: HybridConfig = field(default_factory=HybridConfig)
     coach: CoachConfig = field(default_factory=lambda: CoachConfig(error_magnitude=0.2))
@@ -87,7 +90,12 @@ def make_updater(primitive: LinearPrimitive, settings: LearnerSettings) -> Polic
     args = (primitive.layout, primitive.features, primitive.get_flat(), noise)
     if settings.updater == "pi2":
         adapt = settings.exploration == "adapt"
-        return PI2(*args, eliteness=settings.eliteness, adapt_exploration=adapt)
+        return PI2(
+            *args,
+            eliteness=settings.eliteness,
+            adapt_exploration=adapt,
+            adapt_from=settings.adapt_from,
+        )
     if settings.updater == "pibb":
         return PIBB(*args, eliteness=settings.eliteness)
     raise ParameterError(f"unknown updater {settings.updater!r}; use 'pi2' or 'pibb'")

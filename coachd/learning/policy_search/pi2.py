@@ -23,11 +23,21 @@ not use the noise) and ε against the mean they explored around. Exploration
 widens along the directions the better roll-outs took and narrows where the
 best roll-outs are those nearest the mean; its eigenvalues never fall below
 (the schedule's floor × the initial std)².
+
+``adapt_from="all"`` (opt-in; ball-in-a-cup's hybrid) adapts from every sample of
+the update, human-guided ones included: a guided roll-out is often the batch's best
+and takes a noise-explored roll-out's place, so adapting from the explored ones alone
+leaves the hybrid fewer, worse samples than Policy Search alone and its exploration
+narrows later (measured: bench/ball_in_cup_probes.py, docs/benchmarks.md). A guided
+sample is not a draw of the noise; it enters as a solution injected into the
+estimate, weighted by its eliteness like any other. The default, ``"explored"``,
+is the behaviour the via-points and letters were measured with.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,6 +61,7 @@ class PI2:
         eliteness: float = 10.0,
         adapt_exploration: bool = False,
         adaptation_rate: float = 0.5,
+        adapt_from: Literal["explored", "all"] = "explored",
     ):
         self.layout = layout
         self.features = as_finite_array("features", features, (None, layout.n_basis))
@@ -60,6 +71,9 @@ class PI2:
         self.eliteness = check_positive("eliteness", eliteness)
         self.adapt_exploration = bool(adapt_exploration)
         self.adaptation_rate = check_range("adaptation_rate", adaptation_rate, 0.0, 1.0)
+        if adapt_from not in ("explored", "all"):
+            raise ParameterError(f"adapt_from must be 'explored' or 'all', got {adapt_from!r}")
+        self.adapt_from = adapt_from
         eye = np.eye(layout.n_basis)
         self._cov = np.stack([s**2 * eye for s in self._std])  # (D, B, B), used when adapting
         self._factor = np.stack([s * eye for s in self._std])  # Σ_d = F_d F_dᵀ
@@ -145,8 +159,8 @@ class PI2:
         return self.mean
 
     def _adapt(self, samples: Sequence[Sample], eps: FloatArray) -> None:
-        """Σ_d from the noise-explored samples' ε (K, D, B) around the mean they explored."""
-        explored = np.array([not s.guided for s in samples])
+        """Σ_d from the samples' ε (K, D, B) around the mean: the noise-explored ones, or all."""
+        explored = np.array([self.adapt_from == "all" or not s.guided for s in samples])
         if explored.sum() < 2:
             return
         costs = np.array([s.total_cost for s in samples])[explored]

@@ -74,6 +74,13 @@ FloatArray = NDArray[np.float64]
 #: second-order flat — the ball rises ~ Lθ²/2 for a swing θ — so a press that starts a
 #: swing gains 0.01-0.4 % (measured from scratch, docs/ball_in_cup.md)
 GAIN_REFERENCE: Literal["relative", "exploration"] = "exploration"
+#: what PI²-CMA adapts its exploration from (LearnerSettings.adapt_from): every sample,
+#: the human-guided ones included. From the noise-explored ones alone the hybrid, whose
+#: guided roll-outs are often a batch's best, narrows its exploration later than PS
+#: alone (demonstration, big cup, 10 seeds: executed roll-outs reliable from a median
+#: of 46 against 36.5 with "all"; bench/ball_in_cup_probes.py). PS alone has no guided
+#: samples: the same either way
+ADAPT_FROM: Literal["explored", "all"] = "all"
 #: rim centre at the start of the movement (world, m): in front of the robot,
 #: high enough that the hanging ball (0.51 m below the rim) swings freely
 START_RIM = (0.65, 0.0, 0.90)
