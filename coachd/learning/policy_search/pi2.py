@@ -19,7 +19,9 @@ Exploration follows the noise schedule (Schaal's linear anneal), or, with
 (PI²-CMA, Stulp & Sigaud 2012), one covariance per output dimension over its
 basis weights: Σ_d ← (1 − λ)·Σ_d + λ·Σ_k P_k ε_{k,d} ε_{k,d}ᵀ, with P_k the
 episode-level eliteness of the noise-explored roll-outs (human-guided ones did
-not use the noise) and ε against the mean they explored around. Exploration
+not use the noise) and ε against the current mean (for a reused sample not the
+mean it explored around: measured against its own, the noise does not narrow —
+bench/ball_in_cup_probes.py, variant "own"). Exploration
 widens along the directions the better roll-outs took and narrows where the
 best roll-outs are those nearest the mean; its eigenvalues never fall below
 (the schedule's floor × the initial std)².
