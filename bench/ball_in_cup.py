@@ -19,14 +19,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from _workers import run_workers  # bench/'s own (a script's folder is on sys.path)
+from _workers import (  # bench/'s own (a script's folder is on sys.path)
+    add_worker_args,
+    run_workers,
+    serve_shard,
+)
 
+from coachd.daemon.dry_run import DaemonPreview
 from coachd.learning.ball_in_cup import (
     ball_in_cup_settings,
     execute_ball_rollout,
@@ -107,6 +112,7 @@ def run_job(c: Condition, seed: int) -> dict[str, object]:
         start=c.start,  # type: ignore[arg-type]
         n_rollouts=c.n_rollouts,
         seed=seed,
+        preview=DaemonPreview.ball_in_cup(c.cup),  # every number one the robot can reproduce
     )
     return {
         "key": c.key,
@@ -137,17 +143,13 @@ def run_job(c: Condition, seed: int) -> dict[str, object]:
 # -- workers: JSON lines over pipes -------------------------------------------
 
 
-def worker_main(jobs_file: Path, shard: int, n_shards: int) -> None:
-    spec = json.loads(jobs_file.read_text())
+def job_runner(spec: dict) -> Callable[[list], dict]:
+    """A worker's run of one ``(condition key, seed)`` job of the spec."""
     conds = {
         c["key"]: Condition(**{k: v for k, v in c.items() if k != "key"})
         for c in spec["conditions"]
     }
-    for i, (key, seed) in enumerate(spec["jobs"]):
-        if i % n_shards != shard:
-            continue
-        sys.stdout.write(json.dumps(run_job(conds[key], seed)) + "\n")
-        sys.stdout.flush()
+    return lambda job: run_job(conds[job[0]], job[1])
 
 
 def run_all(conds: list[Condition], seeds: list[int], workers: int, out: Path) -> list[dict]:
@@ -637,7 +639,7 @@ def main(argv: list[str] | None = None) -> int:
         default=[],
         help="run only these conditions, e.g. demo/big/hybrid (repeatable)",
     )
-    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    add_worker_args(ap, default_workers=min(2, os.cpu_count() or 1))
     ap.add_argument("--out", type=Path, default=OUT)
     ap.add_argument("--find-swing", action="store_true", help="search the nominal swing again")
     ap.add_argument(
@@ -660,12 +662,8 @@ def main(argv: list[str] | None = None) -> int:
         type=Path,
         help="summarise the runs of a runs.jsonl (an interrupted benchmark) instead of running",
     )
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
-    ap.add_argument("--jobs", type=Path, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
-    if args.worker:
-        shard, n = (int(v) for v in args.worker.split("/"))
-        worker_main(args.jobs, shard, n)
+    if serve_shard(args, job_runner):
         return 0
     if args.find_swing:
         print(f"wrote {find_swing()}")

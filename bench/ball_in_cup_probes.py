@@ -25,6 +25,7 @@ import sys
 import numpy as np
 
 import coachd.learning.ball_in_cup as bic
+from coachd.daemon.dry_run import DaemonPreview
 from coachd.learning import hybrid as hy
 from coachd.learning.policy_search import pi2 as pi2mod
 from coachd.learning.policy_search.base import eliteness_weights
@@ -93,7 +94,12 @@ def main() -> None:
     for seed in (int(s) for s in seeds.split(",")):
         STDS.clear()
         r = bic.run_ball_in_cup(
-            BallInCupTask(cup=cup), method=method, start=start, n_rollouts=int(n), seed=seed
+            BallInCupTask(cup=cup),
+            method=method,
+            start=start,
+            n_rollouts=int(n),
+            seed=seed,
+            preview=DaemonPreview.ball_in_cup(cup),
         )
         marks = zip(r.caught, r.guided, strict=True)
         row = {

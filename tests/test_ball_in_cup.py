@@ -12,6 +12,7 @@ import pytest
 from coachd.bus.messages import Observation
 from coachd.bus.schema import BusMessageError, Dims, decode, encode
 from coachd.bus.session import BusConfig, open_bus, wait_for
+from coachd.daemon.dry_run import DaemonPreview
 from coachd.errors import ParameterError
 from coachd.launch.processes import free_port
 from coachd.learning.ball_in_cup import observations_from_path, run_ball_in_cup
@@ -342,7 +343,14 @@ def test_tracker_frames_travel_over_the_bus_and_junk_is_refused() -> None:
 @pytest.mark.slow
 def test_a_short_hybrid_run_improves_on_a_demonstration_that_misses() -> None:
     """Alg. 4 end to end on MuJoCo roll-outs: the person corrects, PI² updates once."""
-    run = run_ball_in_cup(BallInCupTask(), method="hybrid", start="demo", n_rollouts=10, seed=3)
+    run = run_ball_in_cup(
+        BallInCupTask(),
+        method="hybrid",
+        start="demo",
+        n_rollouts=10,
+        seed=3,
+        preview=DaemonPreview.ball_in_cup("big"),
+    )
     assert run.initial_cost > -0.5  # the demonstration tosses the ball over the rim and misses
     assert run.presses.sum() > 0 and run.guided.any()  # corrections, COACH roll-outs …
     assert not run.guided.all()  # … and PS exploration
@@ -361,7 +369,14 @@ def test_from_scratch_the_hybrid_follows_the_person_pumping_and_pi2_keeps_the_sw
     1 % bar switched guidance off after every PS roll-out; and with the cost on
     the peak's sample, PI²'s update kept none of the pumped swing.
     """
-    run = run_ball_in_cup(BallInCupTask(), method="hybrid", start="scratch", n_rollouts=10, seed=2)
+    run = run_ball_in_cup(
+        BallInCupTask(),
+        method="hybrid",
+        start="scratch",
+        n_rollouts=10,
+        seed=2,
+        preview=DaemonPreview.ball_in_cup("big"),
+    )
     assert run.initial_cost == pytest.approx(1.0, abs=1e-3)  # the ball hangs: eq. 10's worst
     assert run.guided.sum() >= 6  # the person's pumping is followed roll-out after roll-out
     assert np.all(np.diff(run.cost[run.guided]) < 0)  # each guided swing higher than the last
@@ -465,12 +480,11 @@ def test_the_benchmark_refuses_a_policy_over_the_limits_as_the_daemon_does() -> 
     from coachd.config.loader import resolve
     from coachd.daemon.setup import build_core, sim_setup
     from coachd.learning.ball_in_cup import start_policy
-    from coachd.learning.ball_in_cup_preview import DaemonPreview
 
     task = BallInCupTask()
     demo = start_policy(task, "demo", 0).weights
     core = build_core(sim_setup(resolve("sim-ball-in-cup"), pace=False))
-    preview = DaemonPreview(task.cup)
+    preview = DaemonPreview.ball_in_cup(task.cup)
     try:
         core.start()
         for version, weights in enumerate((demo, _too_fast(demo)), start=1):
@@ -496,8 +510,8 @@ def test_a_refused_plan_never_runs_in_the_benchmark_and_is_planned_anew() -> Non
     task = BallInCupTask()
     wide = dataclasses.replace(ball_in_cup_settings(4), exploration_std=0.05)
     kwargs = dict(method="ps", start="demo", n_rollouts=3, seed=0, settings=wide)
-    clipped = run_ball_in_cup(task, daemon_limits=False, **kwargs)
-    checked = run_ball_in_cup(task, **kwargs)
+    clipped = run_ball_in_cup(task, **kwargs)
+    checked = run_ball_in_cup(task, preview=DaemonPreview.ball_in_cup(task.cup), **kwargs)
     assert clipped.velocity_use.max() > 1.2  # asked beyond the limits, clipped, and run
     assert clipped.refused_plans.sum() == 0
     assert checked.refused_plans.sum() > 0  # refused, then planned anew

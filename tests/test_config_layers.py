@@ -69,6 +69,18 @@ def test_no_module_of_config_imports_a_process_or_a_driver():
     )
 
 
+def test_the_learning_library_imports_no_process_or_driver():
+    """learning/ is the library every process and benchmark runs (roll-out, cost, update):
+    a run that needs the daemon's planning is handed it (``daemon/dry_run.py``)."""
+    arrows = [
+        f"{file.relative_to(PACKAGE.parent)}:{line} imports {name}"
+        for file in sorted((PACKAGE / "learning").rglob("*.py"))
+        for line, name in imported(file)
+        if above_config(name)
+    ]
+    assert not arrows, "learning/ is below the processes:\n" + "\n".join(arrows)
+
+
 def test_the_import_scan_sees_every_form_of_import():
     # the check above would pass vacuously if the scan missed a form of import
     source = (

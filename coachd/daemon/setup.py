@@ -84,13 +84,7 @@ def build_core(
             setup.driver, n_joints=n, period=setup.loop.period, **setup.driver_params
         )
     seed = ik_seed if ik_seed is not None else setup.initial_q
-    lim = setup.limits
-    lower = kin.lower if lim.joint_lower is None else np.asarray(lim.joint_lower)
-    upper = kin.upper if lim.joint_upper is None else np.asarray(lim.joint_upper)
-    limits = SafetyLimits.for_robot(
-        lower, upper, v, (lim.workspace_min, lim.workspace_max), velocity_margin=lim.velocity_margin
-    )
-    gate = SafetyGate(limits, setup.robot.kinematics(), setup.loop.period)
+    gate = safety_gate(setup)
     # the planner previews with its own kinematics (it runs between cycles, the gate in them)
     executor = Executor(
         setup.primitive, kin, setup.space, period=setup.loop.period, gate=gate, ik_seed=seed
@@ -103,6 +97,23 @@ def build_core(
     if follow is not None:  # a torque-level drive: feed-forward from the planned motion
         follow(motion.velocity, motion.acceleration, kin.model)
     return DaemonCore(driver, executor, motion, gate, setup.loop, on_rollout)
+
+
+def safety_gate(setup: SimSetup) -> SafetyGate:
+    """The gate of this set-up's daemon: the profile's joint window (the model's where it
+    gives none), joint speeds with their margin, and workspace box."""
+    kin = setup.robot.kinematics()
+    lim = setup.limits
+    lower = kin.lower if lim.joint_lower is None else np.asarray(lim.joint_lower)
+    upper = kin.upper if lim.joint_upper is None else np.asarray(lim.joint_upper)
+    limits = SafetyLimits.for_robot(
+        lower,
+        upper,
+        lim.per_joint(kin.n_joints)[0],
+        (lim.workspace_min, lim.workspace_max),
+        velocity_margin=lim.velocity_margin,
+    )
+    return SafetyGate(limits, kin, setup.loop.period)
 
 
 def bus_dims(setup: SimSetup) -> Dims:

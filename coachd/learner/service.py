@@ -57,14 +57,13 @@ from coachd.learner.observations import ObservedRollout
 from coachd.learner.setup import LearningSetup
 from coachd.learning.coach import Coach, CoachConfig
 from coachd.learning.experiment import make_updater
-from coachd.learning.hybrid import HybridLearner, RolloutMode
+from coachd.learning.hybrid import MAX_REJECTIONS, HybridLearner, RolloutMode
 from coachd.learning.policy_search.base import Sample
 from coachd.learning.reaction import DelayWindowEstimator, RolloutRecord
 from coachd.learning.trajectory import Trajectory
 
 log = logging.getLogger("coachd.learner")
 METHODS = ("hybrid", "ps", "coach")
-MAX_REJECTIONS = 10  # refused plans in a row before falling back to the mean
 # corrections go out at once, but at most this often: a flood of advice is applied in
 # full and published as one version per interval (each version costs the daemon a preview)
 MIN_CORRECTION_INTERVAL = 0.005

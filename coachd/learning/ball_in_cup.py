@@ -13,18 +13,22 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from coachd.bus.messages import Observation
 from coachd.errors import ParameterError
-from coachd.learner.service import MAX_REJECTIONS
-from coachd.learning.ball_in_cup_preview import DaemonPreview
 from coachd.learning.coach import AdviceOutcome, CartesianUpdate, Coach, CoachConfig
 from coachd.learning.experiment import LearnerSettings, make_updater
-from coachd.learning.hybrid import HybridConfig, HybridLearner, RolloutMode, RolloutPlan
+from coachd.learning.hybrid import (
+    MAX_REJECTIONS,
+    HybridConfig,
+    HybridLearner,
+    RolloutMode,
+    RolloutPlan,
+)
 from coachd.learning.promp import ProMP
 from coachd.learning.rollout import RolloutResult
 from coachd.learning.tasks.ball_in_cup import (
@@ -96,6 +100,19 @@ def ball_in_cup_settings(planned_rollouts: int | None = None) -> LearnerSettings
     )
 
 
+class PlanCheck(Protocol):
+    """What a run asks of the daemon's planning (:class:`coachd.daemon.dry_run.DaemonPreview`):
+    None where the daemon accepts the weights, else its refusal."""
+
+    def plan(self, weights: NDArray[np.float64]) -> str | None:
+        """A roll-out's policy."""
+        ...
+
+    def correct(self, weights: NDArray[np.float64], keep: int) -> str | None:
+        """A correction of the running roll-out, keeping its samples up to ``keep``."""
+        ...
+
+
 @dataclass(kw_only=True)
 class BallRollout(RolloutResult):
     """A :class:`RolloutResult` (the same advice bookkeeping and sample) with the ball's story."""
@@ -114,7 +131,7 @@ def execute_ball_rollout(
     teacher: BallInCupSpectator | None = None,
     coach: Coach | None = None,
     episode: int = 0,
-    preview: DaemonPreview | None = None,
+    preview: PlanCheck | None = None,
 ) -> BallRollout:
     """One roll-out: step the policy and the physics together; the person watches and presses.
 
@@ -277,18 +294,19 @@ def run_ball_in_cup(
     seed: int,
     settings: LearnerSettings | None = None,
     teacher_config: SpectatorConfig | None = None,
-    daemon_limits: bool = True,
+    preview: PlanCheck | None = None,
 ) -> BallInCupRun:
     """PS alone, COACH alone (every roll-out corrected, weights carried), or the hybrid.
 
-    ``daemon_limits``: every plan and every guided correction goes through the daemon's
-    planner and preview first (:class:`DaemonPreview`, profile ``sim-ball-in-cup``); a
-    refused plan is not executed and is handled as the learner process handles the
-    daemon's refusal (:meth:`coachd.learner.service.LearnerService._on_ack`): a refused
-    guided plan drops its carried corrections (the hybrid continues from w^[k], COACH alone
-    from the last accepted weights), the roll-out is planned anew, and after
-    ``MAX_REJECTIONS`` refusals in a row the noise-free mean runs. False: the task's own
-    motion filter clips what exceeds the limits (the runs before this check existed).
+    ``preview``: the daemon's planning (the benchmark passes
+    :meth:`coachd.daemon.dry_run.DaemonPreview.ball_in_cup`). Every plan and every guided
+    correction goes through it first; a refused plan is not executed and is handled as the
+    learner process handles the daemon's refusal
+    (:meth:`coachd.learner.service.LearnerService._on_ack`): a refused guided plan drops its
+    carried corrections (the hybrid continues from w^[k], COACH alone from the last accepted
+    weights), the roll-out is planned anew, and after ``MAX_REJECTIONS`` refusals in a row
+    the noise-free mean runs. None: the task's own motion filter clips what exceeds the
+    limits (the runs before this check existed).
     """
     if method not in ("ps", "hybrid", "coach"):
         raise ParameterError(f"unknown method {method!r}; use 'ps', 'hybrid' or 'coach'")
@@ -330,7 +348,6 @@ def run_ball_in_cup(
         else None
     )
     teacher = spectator_for(task, seed, teacher_config) if advised else None
-    preview = DaemonPreview(task.cup) if daemon_limits else None
     t0 = time.perf_counter()
     weights = primitive.weights
     accepted_carry = weights.copy()  # COACH alone: the last weights the daemon accepted

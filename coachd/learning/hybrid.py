@@ -66,6 +66,9 @@ from coachd.learning.primitive import ParameterLayout
 from coachd.validation import as_finite_array
 
 FloatArray = NDArray[np.float64]
+# plans the daemon refuses in a row before the learner runs the noise-free mean instead
+# (previewed safe before): exploration that keeps leaving the limits must not stall a run
+MAX_REJECTIONS = 10
 
 
 class RolloutMode(StrEnum):
