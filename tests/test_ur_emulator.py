@@ -40,8 +40,13 @@ def loopback_host() -> str:
     return f"127.0.0.{_next[0]}"
 
 
-def start(host: str, duration: float = 20.0) -> subprocess.Popen:
-    return spawn(host, duration)
+def start(host: str, duration: float = 20.0, faults: tuple[str, ...] = ()) -> subprocess.Popen:
+    """The emulator with its controller thread real-time as a robot's controller is, below
+    the daemon's loop (where permitted): the controller is another machine in a lab, here
+    it shares the PC with the daemon, its client and, under test, CPU-bound neighbours."""
+    from coachd.daemon.main import HAND_STARTED_PRIORITY
+
+    return spawn(host, duration, faults, realtime_priority=HAND_STARTED_PRIORITY - 10)
 
 
 def adopt(popen, proc: subprocess.Popen) -> subprocess.Popen:
@@ -133,7 +138,7 @@ def run_daemon_over_rtde(faults=()):
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
-    emu = spawn(host, 20, tuple(faults))
+    emu = start(host, 20, tuple(faults))
     core = None
     try:
         # these tests are about the driver's faults; a shared VM's scheduling hiccups
@@ -240,7 +245,7 @@ def test_setup_refusals_are_named_errors(fault, match):
     from coachd.drivers.ur_rtde import URDriver
 
     host = loopback_host()
-    emu = spawn(host, 15, (fault,))
+    emu = start(host, 15, (fault,))
     try:
         time.sleep(1.0)
         drv = URDriver(host=host)
@@ -266,7 +271,7 @@ def test_a_closed_socket_never_leaves_the_robot_moving(popen):
     import json
 
     host = loopback_host()
-    emu = adopt(popen, spawn(host, 6, ("close@2.0",)))
+    emu = adopt(popen, start(host, 6, ("close@2.0",)))
     time.sleep(1.0)
     daemon = popen(
         rtde_daemon(host, "--duration", "4"),
@@ -305,7 +310,7 @@ def test_rearm_after_a_stopped_script_restarts_it_and_runs_again():
     from tests.daemon_helpers import core_with_records
 
     host = loopback_host()
-    emu = spawn(host, 20, ("stopped@1.5",))
+    emu = start(host, 20, ("stopped@1.5",))
     core = None
     try:
         time.sleep(1.0)

@@ -201,8 +201,13 @@ class URControllerEmulator:
         faults: list | None = None,
         teach_offset: tuple[float, ...] = TEACH_OFFSET,
         teach_seconds: float = 2.0,
+        realtime_priority: int | None = None,
     ):
         self.host = host
+        # the controller thread's SCHED_FIFO priority (None: normal scheduling): a real
+        # controller's cycle is real-time on a machine of its own; here, sharing the PC,
+        # below the daemon's loop so that the daemon is never the one starved
+        self.realtime_priority = realtime_priority
         self.teach_offset = np.asarray(teach_offset, float)
         self.teach_seconds = float(teach_seconds)
         self.frequency = frequency
@@ -212,6 +217,9 @@ class URControllerEmulator:
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self._streams: list[tuple[socket.socket, int, Recipe]] = []
+        # started RTDE connections and their unparsed bytes: the controller thread's alone
+        self._owned: list[list] = []
+        self._started: set[socket.socket] = set()
         self._input_recipes: dict[int, Recipe] = {}
         self._servers: list[socket.socket] = []
         self.rejected = 0  # malformed packages refused
@@ -326,8 +334,11 @@ class URControllerEmulator:
                     text = b""
 
     def _rtde(self, conn: socket.socket) -> None:
+        """The set-up of one RTDE connection; once its client sent start, the controller
+        thread reads it (as a controller applies its inputs at the start of each cycle)."""
         buf = b""
-        with conn:
+        with contextlib.ExitStack() as closing:
+            closing.callback(conn.close)
             while not self.stop.is_set():
                 try:
                     data = conn.recv(65536)
@@ -335,22 +346,58 @@ class URControllerEmulator:
                     return
                 if not data:
                     return
-                buf += data
-                while len(buf) >= 3:
-                    size, kind = struct.unpack(">HB", buf[:3])
-                    if size < 3 or len(buf) < size:
-                        break
-                    payload, buf = buf[3:size], buf[size:]
-                    try:
-                        self._handle(conn, chr(kind), payload)
-                    except (struct.error, UnicodeDecodeError, ValueError, KeyError) as exc:
-                        self.rejected += 1
-                        log.warning(
-                            "rejected RTDE package %r (%d bytes): %s", chr(kind), len(payload), exc
-                        )
-                if len(buf) >= 3 and struct.unpack(">H", buf[:2])[0] < 3:
-                    log.warning("rejected RTDE stream: package size below the header")
-                    return  # a size below the header can never resync: drop the client
+                buf = self._consume(conn, buf + data)
+                if buf is None:
+                    return
+                if conn in self._started:  # the controller thread reads and closes it now
+                    self._owned.append([conn, buf])
+                    closing.pop_all()
+                    return
+
+    def _consume(self, conn: socket.socket, buf: bytes) -> bytes | None:
+        """Handle every whole package in ``buf``; the rest, or None to drop the client."""
+        while len(buf) >= 3:
+            size, kind = struct.unpack(">HB", buf[:3])
+            if size < 3 or len(buf) < size:
+                break
+            payload, buf = buf[3:size], buf[size:]
+            try:
+                self._handle(conn, chr(kind), payload)
+            except (struct.error, UnicodeDecodeError, ValueError, KeyError) as exc:
+                self.rejected += 1
+                log.warning("rejected RTDE package %r (%d bytes): %s", chr(kind), len(payload), exc)
+        if len(buf) >= 3 and struct.unpack(">H", buf[:2])[0] < 3:
+            log.warning("rejected RTDE stream: package size below the header")
+            return None  # a size below the header can never resync: drop the client
+        return buf
+
+    def _read_inputs(self) -> None:
+        """The controller cycle's first step: every package its started clients sent
+        since the last cycle. In the controller's own thread, so a watchdog check never
+        counts the time a package waited for another thread (one that shares the GIL
+        and, on a loaded machine, ran 100-180 ms late) as the client's silence."""
+        for entry in list(self._owned):
+            conn, buf = entry
+            try:
+                while True:
+                    data = conn.recv(65536, socket.MSG_DONTWAIT)
+                    if not data:
+                        raise ConnectionError("the client closed the connection")
+                    buf += data
+            except BlockingIOError:
+                pass
+            except OSError:
+                buf = None
+            if buf is not None:
+                buf = self._consume(conn, buf)
+            if buf is None:
+                self._owned.remove(entry)
+                with self.lock:
+                    self._streams = [x for x in self._streams if x[0] is not conn]
+                with contextlib.suppress(OSError):
+                    conn.close()
+            else:
+                entry[1] = buf
 
     def _handle(self, conn: socket.socket, kind: str, payload: bytes) -> None:
         if kind == "V":
@@ -389,6 +436,7 @@ class URControllerEmulator:
                 with self.lock:
                     self._streams.append(pending[:3])
             conn.sendall(_package("S", b"\x01"))
+            self._started.add(conn)  # its set-up thread hands it to the controller thread
         elif kind == "P":
             with self.lock:
                 self._streams = [s for s in self._streams if s[0] is not conn]
@@ -483,6 +531,10 @@ class URControllerEmulator:
         return not any(f.kind == "drop" and f.at <= t < f.at + f.duration for f in self.faults)
 
     def _tick(self) -> None:
+        if self.realtime_priority is not None:
+            from coachd.daemon.realtime import enable_realtime
+
+            enable_realtime(self.realtime_priority, lock_memory=False)  # this thread only
         period = 1.0 / self.frequency
         alpha = 1.0 - np.exp(-period / self.tau)
         start = time.monotonic()
@@ -496,6 +548,7 @@ class URControllerEmulator:
                 with self.lock:
                     s.q += (1.0 - np.exp(-gap / self.tau)) * (s.target - s.q)
                     s.ticks = due - 1
+            self._read_inputs()
             self._step(period, alpha)
             remaining = start + (s.ticks + 1) * period - time.monotonic()
             if remaining > 0:
@@ -601,8 +654,15 @@ def wait_until_listening(host: str, port: int = 30004, timeout: float = 10.0) ->
     return False
 
 
-def spawn(host: str, duration: float, faults: tuple[str, ...] = ()) -> subprocess.Popen[str]:
+def spawn(
+    host: str,
+    duration: float,
+    faults: tuple[str, ...] = (),
+    realtime_priority: int | None = None,
+) -> subprocess.Popen[str]:
     """Start ``coachd emulate ur`` in its own process and wait until RTDE listens.
+
+    ``realtime_priority``: the controller thread's SCHED_FIFO priority (where permitted).
 
     Its own process because ur-rtde's constructors hold the GIL while they
     connect: an emulator thread in the client's process would never answer.
@@ -620,6 +680,8 @@ def spawn(host: str, duration: float, faults: tuple[str, ...] = ()) -> subproces
     ]
     for f in faults:
         cmd += ["--fault", f]
+    if realtime_priority is not None:
+        cmd += ["--realtime-priority", str(realtime_priority)]
     # a session of its own: whoever started it can end it with everything it started
     proc = subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True
@@ -653,6 +715,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-ar
     p.add_argument(
         "--teach-seconds", type=float, default=2.0, help="teach mode: over how long (min-jerk)"
     )
+    p.add_argument(
+        "--realtime-priority",
+        type=int,
+        default=None,
+        metavar="N",
+        help="the controller thread at SCHED_FIFO N where permitted (keep it below the daemon's)",
+    )
     p.set_defaults(func=main)
 
 
@@ -676,6 +745,7 @@ def main(args: argparse.Namespace) -> int:
         faults=faults,
         teach_offset=tuple(args.teach_offset),
         teach_seconds=args.teach_seconds,
+        realtime_priority=args.realtime_priority,
     )
 
     def arm_faults(signum: int, frame: object) -> None:
