@@ -389,7 +389,10 @@ class URControllerEmulator:
             except OSError:
                 buf = None
             if buf is not None:
-                buf = self._consume(conn, buf)
+                try:  # an answer (to a pause, a new recipe) to a client that went away
+                    buf = self._consume(conn, buf)
+                except OSError:
+                    buf = None
             if buf is None:
                 self._owned.remove(entry)
                 with self.lock:
