@@ -17,6 +17,14 @@ Time is the controller's: tick k is stamped k·period and carries the q of
 that tick, one package per tick. After the process was stopped (SIGSTOP)
 the clock jumps over the gap, as a controller's kept running, instead of
 replaying it. Bind it to any loopback address: the client's ports are fixed.
+
+One thread is the controller: once a client sent start, its RTDE inputs are
+read there at the start of each cycle, before the watchdog is checked and the
+plant stepped, as a controller applies its inputs. (Read by a thread of their
+own, sharing the GIL, packages waited 100-180 ms in the socket with two CPU
+hogs while the watchdog check ran on time and stopped the script.) With
+``--realtime-priority`` that thread alone runs at SCHED_FIFO: keep it below
+the daemon's loop on a shared machine.
 """
 
 from __future__ import annotations
