@@ -105,10 +105,25 @@ def _system(
         "daemon", coachd_command("daemon", "--mode", "auto", "--bus", endpoint, *rt), logs
     )
     time.sleep(1.5)
+    # This client presses at set times, unrelated to any miss of the robot: it measures the
+    # system's latency, not a person. The online estimate of the person's reaction window
+    # (learner.coach.delay_window: online) would follow its noise (here it moved to
+    # 300-600 ms, and every press earlier than 0.3 s into a roll-out was refused as
+    # outside the window), so the window stays the profile's.
+    fixed = ("--set", "learner.coach.delay_window=fixed")
     learner = _start(
         "learner",
         coachd_command(
-            "learner", "--method", "coach", "--profile", PROFILE[0], "--bus", endpoint, *ck, *lrt
+            "learner",
+            "--method",
+            "coach",
+            "--profile",
+            PROFILE[0],
+            "--bus",
+            endpoint,
+            *fixed,
+            *ck,
+            *lrt,
         ),
         logs,
     )
